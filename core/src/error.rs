@@ -1,0 +1,25 @@
+//! The error type of `mesometry-core`.
+use thiserror::Error;
+
+/// Everything that can go wrong in the core: invalid geometry given to a constructor,
+/// inconsistent models, numerical failure.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum CoreError {
+    /// A geometric parameter is out of its valid range (zero radius, NaN coordinate, …).
+    #[error("invalid geometry: {0}")]
+    InvalidGeometry(String),
+    /// A NURBS definition is inconsistent (knot vector length, non-clamped knots,
+    /// non-positive weights, too few control points for the degree).
+    #[error("invalid NURBS: {0}")]
+    InvalidNurbs(String),
+    /// A trim loop is not closed or has fewer than one segment.
+    #[error("invalid trim: {0}")]
+    InvalidTrim(String),
+    /// A model refers to something that does not exist (a face's feature id out of range,
+    /// a triangle's face id out of range, a vertex index out of range).
+    #[error("inconsistent model: {0}")]
+    InconsistentModel(String),
+    /// An iterative method did not reach its tolerance.
+    #[error("no convergence: {0}")]
+    NoConvergence(String),
+}
