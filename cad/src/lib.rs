@@ -5,8 +5,19 @@
 //! reference paper, the calibration ball and a helical microspring.
 #![warn(missing_docs)]
 
+pub mod ball;
+pub mod brep;
+pub mod curve2d;
 pub mod error;
+pub mod extrude;
+pub mod gear;
 pub mod profile;
+pub mod spring;
+pub mod tessellate;
 
 pub use error::CadError;
+pub use ball::{calibration_ball, BallParams};
+pub use extrude::{extrude, extrude_with_info, ExtrudeOptions, ExtrusionInfo};
+pub use gear::{liga_gear, FlankKind, GearParams};
 pub use profile::{Profile, ProfileEdge, ProfileLoop, ProfileSegment};
+pub use spring::{helical_spring, SpringParams};

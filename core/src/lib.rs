@@ -17,9 +17,12 @@ pub mod mesh;
 pub mod model;
 pub mod placement;
 pub mod query;
+pub mod mesh_query;
 pub mod sample;
 pub mod shape;
+pub mod simulate;
 pub mod surface;
+pub mod volume;
 
 pub use cloud::PointCloud;
 pub use error::CoreError;

@@ -11,7 +11,8 @@ use std::f64::consts::{FRAC_PI_2, TAU};
 /// S(u, v) = origin + (r + v sin α)·(cos u·x + sin u·y) + v cos α·z,
 /// v the distance along the generator. α > 0 widens towards +z, α < 0 narrows; the apex
 /// is at v = −r / sin α and the surface is the nappe on which r + v sin α ≥ 0. The
-/// natural normal points away from the axis. α = 0 is a cylinder.
+/// natural normal points away from the axis (undefined at the apex; see
+/// [`crate::query::project_cone`] for the choice made there). α = 0 is a cylinder.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Cone {
     /// Frame: axis along local z, reference circle in local z = 0.
@@ -34,7 +35,7 @@ impl Cone {
     /// ```
     pub fn try_new(placement: Placement, radius: f64, half_angle: f64) -> Result<Self, CoreError> {
         if !(radius.is_finite() && radius >= 0.0) {
-            return Err(CoreError::InvalidGeometry(format!("cone radius {radius} is negative")));
+            return Err(CoreError::InvalidGeometry(format!("cone radius {radius} is not a finite non-negative number")));
         }
         if !(half_angle.is_finite() && half_angle.abs() < FRAC_PI_2) {
             return Err(CoreError::InvalidGeometry(format!(

@@ -1,0 +1,485 @@
+//! Conversion between mesometry [`Model`]s and truck-modeling B-reps.
+//!
+//! * [`extrude_to_truck`]: a mask [`Profile`] with vertical walls extruded by truck's own
+//!   builder (`try_attach_plane` + `tsweep`) into a truck `Solid`. Lines become truck
+//!   lines, arcs truck's rational circle arcs (split at most every π), non-rational and
+//!   rational splines truck B-spline / NURBS curves. Drafts are [`CadError::Unsupported`]
+//!   (truck's sweep is a pure translation).
+//! * [`truck_solid_to_model`] / [`truck_shell_to_model`]: every truck face becomes a
+//!   [`Face`] on an exact surface where one can be recognised — truck holds planes as
+//!   `Plane`, but an extruded arc as a ruled rational `NurbsSurface`; sampled points and
+//!   normals of the oriented surface identify planes (all normals equal) and cylinders
+//!   (all normals ⊥ one axis, all points at one distance from it, fitted by least squares
+//!   and accepted at 1e-9 of the part size); anything else becomes a [`NurbsSurface`]
+//!   with truck's knots, control points and weights. Plane trims are the face's
+//!   boundary wires (lines exact, circle arcs recognised as [`TrimCurve::Arc`], other
+//!   curves as polylines of 64 segments); cylinder and NURBS trims are the parameter
+//!   rectangle covered by the boundary. The tessellation is truck-meshalgo's, per face,
+//!   welded into one closed mesh.
+//!
+//! Not converted: truck `RevolutedCurve` surfaces that are not cylinders
+//! ([`CadError::Unsupported`]); a non-rectangular trim on a cylinder or NURBS face is
+//! recorded as its bounding parameter rectangle.
+use crate::curve2d::Curve2d;
+use crate::error::CadError;
+use crate::extrude::ExtrudeOptions;
+use crate::profile::Profile;
+use mesometry_core::{
+    Cylinder, Face, Model, NurbsSurface, Placement, Plane, Point3, TriMesh, Trim, TrimCurve, TrimLoop, Units,
+    Vector3,
+};
+use std::f64::consts::{PI, TAU};
+use truck_meshalgo::prelude::{MeshableShape, PolygonMesh};
+use truck_modeling as tm;
+use truck_modeling::{builder, BoundedCurve, Invertible, ParametricCurve, ParametricSurface, ParametricSurface3D};
+
+fn tp(p: [f64; 2], z: f64) -> tm::Point3 {
+    tm::Point3::new(p[0], p[1], z)
+}
+
+fn na(p: tm::Point3) -> Point3 {
+    Point3::new(p.x, p.y, p.z)
+}
+
+fn nv(v: tm::Vector3) -> Vector3 {
+    Vector3::new(v.x, v.y, v.z)
+}
+
+/// Samples of a 2-D segment for nesting and orientation (signed area, containment).
+fn sample_loop(curves: &[Curve2d]) -> Vec<[f64; 2]> {
+    let mut pts = Vec::new();
+    for c in curves {
+        let [a, b] = c.parameter_range();
+        for i in 0..16 {
+            pts.push(c.point(a + (b - a) * i as f64 / 16.0));
+        }
+    }
+    pts
+}
+
+fn signed_area(p: &[[f64; 2]]) -> f64 {
+    (0..p.len()).map(|i| {
+        let (a, b) = (p[i], p[(i + 1) % p.len()]);
+        a[0] * b[1] - a[1] * b[0]
+    }).sum::<f64>() / 2.0
+}
+
+fn inside(poly: &[[f64; 2]], q: [f64; 2]) -> bool {
+    let mut c = false;
+    for i in 0..poly.len() {
+        let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
+        if (a[1] > q[1]) != (b[1] > q[1]) && q[0] < a[0] + (q[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]) {
+            c = !c;
+        }
+    }
+    c
+}
+
+/// Extrudes `profile` between `opts.z_bottom` and `opts.z_top` with truck's builder.
+/// Loops are classified by nesting (even depth = outer boundary) and oriented
+/// counter-clockwise (outer) / clockwise (holes) as truck's faces expect.
+///
+/// # Example
+/// ```
+/// use mesometry_cad::brep::extrude_to_truck;
+/// use mesometry_cad::{ExtrudeOptions, Profile, ProfileEdge, ProfileLoop, ProfileSegment};
+/// let disc = ProfileSegment::Arc { center: [0.0, 0.0], radius: 100.0, start_angle: 0.0, sweep: std::f64::consts::TAU };
+/// let p = Profile { loops: vec![ProfileLoop { edges: vec![ProfileEdge::new(disc, None)] }] };
+/// let solid = extrude_to_truck(&p, &ExtrudeOptions::default()).unwrap();
+/// assert_eq!(solid.boundaries()[0].len(), 2 + 2); // top, bottom, two half-cylinder walls
+/// ```
+pub fn extrude_to_truck(profile: &Profile, opts: &ExtrudeOptions) -> Result<tm::Solid, CadError> {
+    let (zb, zt) = (opts.z_bottom, opts.z_top);
+    if !(zb.is_finite() && zt.is_finite() && zt > zb) {
+        return Err(CadError::InvalidParameter(format!("extrusion heights {zb} → {zt} must be finite and rising")));
+    }
+    if profile.loops.is_empty() {
+        return Err(CadError::InvalidProfile("no loops".into()));
+    }
+    let mut loops: Vec<Vec<Curve2d>> = Vec::new();
+    for (l, lp) in profile.loops.iter().enumerate() {
+        if lp.edges.is_empty() {
+            return Err(CadError::InvalidProfile(format!("loop {l} is empty")));
+        }
+        if let Some(e) = lp.edges.iter().find(|e| e.draft_deg != 0.0) {
+            return Err(CadError::Unsupported(format!(
+                "truck extrusion has vertical walls only (loop {l} has a {}° draft)",
+                e.draft_deg
+            )));
+        }
+        let curves = lp.edges.iter().map(|e| Curve2d::from_segment(&e.segment)).collect::<Result<Vec<_>, _>>()?;
+        loops.push(curves);
+    }
+    let samples: Vec<Vec<[f64; 2]>> = loops.iter().map(|l| sample_loop(l)).collect();
+    let depth: Vec<usize> = (0..loops.len())
+        .map(|i| (0..loops.len()).filter(|&j| j != i && inside(&samples[j], samples[i][0])).count())
+        .collect();
+    let mut solids_shells = Vec::new();
+    for (i, _) in loops.iter().enumerate().filter(|(i, _)| depth[*i].is_multiple_of(2)) {
+        // Holes of outer loop i: loops one level deeper inside it.
+        let holes: Vec<usize> = (0..loops.len())
+            .filter(|&j| depth[j] == depth[i] + 1 && inside(&samples[i], samples[j][0]))
+            .collect();
+        let mut wires = vec![truck_wire(&loops[i], signed_area(&samples[i]) < 0.0, zb)?];
+        for &j in &holes {
+            wires.push(truck_wire(&loops[j], signed_area(&samples[j]) > 0.0, zb)?);
+        }
+        let face = builder::try_attach_plane(&wires)
+            .map_err(|e| CadError::Unsupported(format!("truck cannot attach a plane to loop {i}: {e}")))?;
+        let face = if nv(face.oriented_surface().normal(0.0, 0.0)).z < 0.0 { face.inverse() } else { face };
+        let solid: tm::Solid = builder::tsweep(&face, tm::Vector3::new(0.0, 0.0, zt - zb));
+        solids_shells.extend(solid.into_boundaries());
+    }
+    tm::Solid::try_new(solids_shells).map_err(|e| CadError::Unsupported(format!("truck solid: {e}")))
+}
+
+/// A closed truck wire at height z through the loop's curves (reversed when asked).
+fn truck_wire(curves: &[Curve2d], reverse: bool, z: f64) -> Result<tm::Wire, CadError> {
+    let curves: Vec<Curve2d> = if reverse { curves.iter().rev().map(|c| c.reversed()).collect() } else { curves.to_vec() };
+    // Split arcs so that none sweeps more than π (truck's three-point arc).
+    let mut pieces: Vec<Curve2d> = Vec::new();
+    for c in curves {
+        match c {
+            Curve2d::Arc { center, radius, start_angle, sweep } if sweep.abs() > PI * (1.0 + 1e-12) => {
+                let n = (sweep.abs() / PI).ceil() as usize;
+                for k in 0..n {
+                    pieces.push(Curve2d::Arc {
+                        center,
+                        radius,
+                        start_angle: start_angle + sweep * k as f64 / n as f64,
+                        sweep: sweep / n as f64,
+                    });
+                }
+            }
+            c => pieces.push(c),
+        }
+    }
+    let verts: Vec<tm::Vertex> = pieces.iter().map(|c| builder::vertex(tp(c.start(), z))).collect();
+    let n = pieces.len();
+    let mut wire = tm::Wire::new();
+    for (k, c) in pieces.iter().enumerate() {
+        let (v0, v1) = (&verts[k], &verts[(k + 1) % n]);
+        let edge = match c {
+            Curve2d::Line { .. } => builder::line(v0, v1),
+            Curve2d::Arc { .. } => builder::circle_arc(v0, v1, tp(c.point(0.5), z)),
+            Curve2d::Spline(s) => {
+                let knots = tm::KnotVec::from(s.knots.clone());
+                let curve: tm::Curve = match &s.weights {
+                    None => tm::BSplineCurve::try_new(knots, s.control_points.iter().map(|p| tp(*p, z)).collect())
+                        .map_err(|e| CadError::InvalidProfile(format!("spline: {e}")))?
+                        .into(),
+                    Some(w) => tm::NurbsCurve::new(
+                        tm::BSplineCurve::try_new(
+                            knots,
+                            s.control_points
+                                .iter()
+                                .zip(w)
+                                .map(|(p, w)| tm::Vector4::new(p[0] * w, p[1] * w, z * w, *w))
+                                .collect(),
+                        )
+                        .map_err(|e| CadError::InvalidProfile(format!("spline: {e}")))?,
+                    )
+                    .into(),
+                };
+                tm::Edge::try_new(v0, v1, curve).map_err(|e| CadError::InvalidProfile(format!("spline edge: {e}")))?
+            }
+        };
+        wire.push_back(edge);
+    }
+    Ok(wire)
+}
+
+/// What [`truck_shell_to_model`] recognised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct BrepImportInfo {
+    /// Faces recognised as exact planes.
+    pub planes: usize,
+    /// Faces recognised as exact cylinders.
+    pub cylinders: usize,
+    /// Faces kept as NURBS.
+    pub nurbs: usize,
+    /// Boundary curves that were neither lines nor circle arcs, written as polylines into
+    /// a planar trim (approximate).
+    pub polyline_trim_curves: usize,
+}
+
+/// Converts every boundary shell of a truck solid; see [`truck_shell_to_model`].
+pub fn truck_solid_to_model(solid: &tm::Solid, name: &str, chordal_tolerance: f64) -> Result<(Model, BrepImportInfo), CadError> {
+    let mut model: Option<Model> = None;
+    let mut info = BrepImportInfo::default();
+    for shell in solid.boundaries() {
+        let (m, i) = truck_shell_to_model(shell, name, chordal_tolerance)?;
+        info.planes += i.planes;
+        info.cylinders += i.cylinders;
+        info.nurbs += i.nurbs;
+        info.polyline_trim_curves += i.polyline_trim_curves;
+        match &mut model {
+            None => model = Some(m),
+            Some(acc) => {
+                let off = acc.faces.len() as u32;
+                acc.mesh.append(&m.mesh, off);
+                acc.faces.extend(m.faces);
+            }
+        }
+    }
+    let model = model.ok_or_else(|| CadError::InvalidProfile("truck solid has no shells".into()))?;
+    model.validate()?;
+    Ok((model, info))
+}
+
+/// Converts a truck shell into a [`Model`] (unlabelled faces, micrometres), tessellated by
+/// truck-meshalgo with `chordal_tolerance`.
+pub fn truck_shell_to_model(shell: &tm::Shell, name: &str, chordal_tolerance: f64) -> Result<(Model, BrepImportInfo), CadError> {
+    if !(chordal_tolerance.is_finite() && chordal_tolerance > 1e-6) {
+        return Err(CadError::InvalidParameter(format!("chordal tolerance {chordal_tolerance} must exceed 1e-6")));
+    }
+    let mut info = BrepImportInfo::default();
+    let mut faces = Vec::new();
+    let mut scale: f64 = 0.0;
+    for f in shell.face_iter() {
+        for w in f.boundaries() {
+            for v in w.vertex_iter() {
+                scale = scale.max(nv(v.point() - tm::Point3::new(0.0, 0.0, 0.0)).norm());
+            }
+        }
+    }
+    let scale = scale.max(1.0);
+    for (i, f) in shell.face_iter().enumerate() {
+        faces.push(convert_face(f, i, scale, &mut info)?);
+    }
+    let meshed = shell.triangulation(chordal_tolerance);
+    let mut mesh = TriMesh::default();
+    for (i, f) in meshed.face_iter().enumerate() {
+        let mut poly: PolygonMesh = f
+            .surface()
+            .ok_or_else(|| CadError::Unsupported(format!("truck-meshalgo could not tessellate face {i}")))?;
+        if !f.orientation() {
+            poly.invert();
+        }
+        let base = mesh.vertices.len() as u32;
+        mesh.vertices.extend(poly.positions().iter().map(|p| na(*p)));
+        for t in poly.faces().triangle_iter() {
+            mesh.triangles.push([base + t[0].pos as u32, base + t[1].pos as u32, base + t[2].pos as u32]);
+            mesh.face_ids.push(i as u32);
+        }
+    }
+    // Faces share their boundary polylines: welding at 1e-9 of the size closes the mesh.
+    mesh.weld(1e-9 * scale);
+    let model = Model { name: name.into(), units: Units::Micrometre, faces, features: Vec::new(), mesh, chordal_tolerance };
+    model.validate()?;
+    Ok((model, info))
+}
+
+fn convert_face(f: &tm::Face, i: usize, scale: f64, info: &mut BrepImportInfo) -> Result<Face, CadError> {
+    let surf = f.oriented_surface();
+    let boundary = boundary_samples(f);
+    if let tm::Surface::Plane(_) = surf {
+        let n = nv(surf.normal(0.0, 0.0));
+        let o = na(surf.subs(0.0, 0.0));
+        info.planes += 1;
+        return plane_face(f, o, n, info);
+    }
+    let (ur, vr) = surf.try_range_tuple();
+    let (Some(ur), Some(vr)) = (ur, vr) else {
+        return Err(CadError::Unsupported(format!("face {i}: unbounded non-planar truck surface")));
+    };
+    const N: usize = 9;
+    let mut pts = Vec::with_capacity(N * N);
+    let mut nrm = Vec::with_capacity(N * N);
+    for a in 0..N {
+        for b in 0..N {
+            let u = ur.0 + (ur.1 - ur.0) * a as f64 / (N - 1) as f64;
+            let v = vr.0 + (vr.1 - vr.0) * b as f64 / (N - 1) as f64;
+            pts.push(na(surf.subs(u, v)));
+            nrm.push(nv(surf.normal(u, v)).normalize());
+        }
+    }
+    let tol = 1e-9 * scale;
+    // Plane: one normal, every point on it.
+    if nrm.iter().all(|n| (n - nrm[0]).norm() < 1e-9) && pts.iter().all(|p| (p - pts[0]).dot(&nrm[0]).abs() < tol) {
+        info.planes += 1;
+        return plane_face(f, pts[0], nrm[0], info);
+    }
+    if let Some((cyl, reversed)) = fit_cylinder(&pts, &nrm, tol) {
+        info.cylinders += 1;
+        // u = angle from the reference direction, unwrapped along the boundary; v = height.
+        let pl = cyl.placement;
+        let mut us: Vec<f64> = Vec::new();
+        let (mut vmin, mut vmax) = (f64::INFINITY, f64::NEG_INFINITY);
+        for p in boundary.iter().chain(pts.iter()) {
+            let l = pl.to_local(p);
+            let a = l.y.atan2(l.x);
+            let a = match us.last() {
+                Some(&prev) => prev + (a - prev + PI).rem_euclid(TAU) - PI,
+                None => a,
+            };
+            us.push(a);
+            vmin = vmin.min(l.z);
+            vmax = vmax.max(l.z);
+        }
+        let umin = us.iter().copied().fold(f64::INFINITY, f64::min);
+        let umax = us.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        return Ok(Face::new(cyl, reversed, Trim::Rect { u: [umin, umax], v: [vmin, vmax] }, None));
+    }
+    let (nurbs, orientation) = match f.surface() {
+        tm::Surface::NurbsSurface(s) => {
+            let cps = s.control_points();
+            let (cu, cv) = (cps.len(), cps[0].len());
+            let pts: Vec<Point3> = cps.iter().flatten().map(|h| Point3::new(h.x / h.w, h.y / h.w, h.z / h.w)).collect();
+            let w: Vec<f64> = cps.iter().flatten().map(|h| h.w).collect();
+            let (ku, kv) = s.knot_vecs();
+            (NurbsSurface::try_new(s.udegree(), s.vdegree(), ku.to_vec(), kv.to_vec(), cu, cv, pts, Some(w))?, f.orientation())
+        }
+        tm::Surface::BSplineSurface(s) => {
+            let cps = s.control_points();
+            let (cu, cv) = (cps.len(), cps[0].len());
+            let pts: Vec<Point3> = cps.iter().flatten().map(|p| na(*p)).collect();
+            let (ku, kv) = s.knot_vecs();
+            (NurbsSurface::try_new(s.udegree(), s.vdegree(), ku.to_vec(), kv.to_vec(), cu, cv, pts, None)?, f.orientation())
+        }
+        _ => return Err(CadError::Unsupported(format!("face {i}: a truck surface of revolution that is not a cylinder"))),
+    };
+    info.nurbs += 1;
+    let (du, dv) = nurbs.domain();
+    Ok(Face::new(nurbs, !orientation, Trim::Rect { u: du, v: dv }, None))
+}
+
+/// Points along every boundary edge of a face, in order.
+fn boundary_samples(f: &tm::Face) -> Vec<Point3> {
+    let mut out = Vec::new();
+    for w in f.boundaries() {
+        for e in w.edge_iter() {
+            let c = e.oriented_curve();
+            let (a, b) = c.range_tuple();
+            for k in 0..16 {
+                out.push(na(c.subs(a + (b - a) * k as f64 / 16.0)));
+            }
+        }
+    }
+    out
+}
+
+/// Least-squares cylinder through sampled points whose normals are all ⊥ one axis:
+/// p_i = c + r·n_i in the plane ⊥ the axis. `None` unless every residual is below `tol`.
+fn fit_cylinder(pts: &[Point3], nrm: &[Vector3], tol: f64) -> Option<(Cylinder, bool)> {
+    let mut axis = Vector3::zeros();
+    for n in nrm {
+        let c = nrm[0].cross(n);
+        if c.norm() > axis.norm() {
+            axis = c;
+        }
+    }
+    if axis.norm() < 1e-6 {
+        return None;
+    }
+    let mut axis = axis.normalize();
+    let big = axis.iamax();
+    if axis[big] < 0.0 {
+        axis = -axis;
+    }
+    if nrm.iter().any(|n| n.dot(&axis).abs() > 1e-9) {
+        return None;
+    }
+    let pl = Placement::from_axis(Point3::origin(), axis).ok()?;
+    let (e1, e2) = (pl.ref_direction, pl.y_direction());
+    let mut ata = nalgebra::Matrix3::<f64>::zeros();
+    let mut atb = nalgebra::Vector3::<f64>::zeros();
+    for (p, n) in pts.iter().zip(nrm) {
+        for (row, rhs) in [
+            (nalgebra::Vector3::new(1.0, 0.0, n.dot(&e1)), p.coords.dot(&e1)),
+            (nalgebra::Vector3::new(0.0, 1.0, n.dot(&e2)), p.coords.dot(&e2)),
+        ] {
+            ata += row * row.transpose();
+            atb += row * rhs;
+        }
+    }
+    let x = ata.lu().solve(&atb)?;
+    let c = Point3::from(e1 * x[0] + e2 * x[1]);
+    let r = x[2];
+    for (p, n) in pts.iter().zip(nrm) {
+        let d = p - c - n * r;
+        if (d - axis * d.dot(&axis)).norm() > tol {
+            return None;
+        }
+    }
+    // Reference direction towards the first sample, so u starts near 0.
+    let radial = pts[0] - c;
+    let radial = radial - axis * radial.dot(&axis);
+    let place = Placement::try_new(c, axis, radial).ok()?;
+    Some((Cylinder::try_new(place, r.abs()).ok()?, r < 0.0))
+}
+
+/// A plane face whose trim is the face's boundary wires in the plane's (u, v).
+fn plane_face(f: &tm::Face, o: Point3, n: Vector3, info: &mut BrepImportInfo) -> Result<Face, CadError> {
+    let plane = Plane::try_new(o, n)?;
+    let pl = plane.placement;
+    let uv = |p: tm::Point3| {
+        let l = pl.to_local(&na(p));
+        [l.x, l.y]
+    };
+    let mut loops = Vec::new();
+    for w in f.boundaries() {
+        let mut curves = Vec::new();
+        for e in w.edge_iter() {
+            let c = e.oriented_curve();
+            let (a, b) = c.range_tuple();
+            let (p0, p1) = (uv(c.subs(a)), uv(c.subs(b)));
+            if let tm::Curve::Line(_) = c {
+                curves.push(TrimCurve::Line { from: p0, to: p1 });
+                continue;
+            }
+            let samples: Vec<[f64; 2]> = (0..=64).map(|k| uv(c.subs(a + (b - a) * k as f64 / 64.0))).collect();
+            match circle_arc(&samples) {
+                Some(arc) => curves.push(arc),
+                None => {
+                    info.polyline_trim_curves += 1;
+                    curves.extend(samples.windows(2).map(|s| TrimCurve::Line { from: s[0], to: s[1] }));
+                }
+            }
+        }
+        loops.push(TrimLoop::try_new(curves)?);
+    }
+    // Outer loop counter-clockwise in (u, v): flip all loops if the largest runs clockwise.
+    let area = |l: &TrimLoop| {
+        let pts: Vec<[f64; 2]> = l.curves.iter().flat_map(|c| (0..8).map(move |k| c.point_at(k as f64 / 8.0))).collect();
+        signed_area(&pts)
+    };
+    let largest = loops.iter().map(area).fold(0.0f64, |m, a| if a.abs() > m.abs() { a } else { m });
+    if largest < 0.0 {
+        for l in &mut loops {
+            l.curves.reverse();
+            for c in &mut l.curves {
+                *c = match *c {
+                    TrimCurve::Line { from, to } => TrimCurve::Line { from: to, to: from },
+                    TrimCurve::Arc { center, radius, start_angle, sweep } => {
+                        TrimCurve::Arc { center, radius, start_angle: start_angle + sweep, sweep: -sweep }
+                    }
+                };
+            }
+        }
+    }
+    Ok(Face::new(plane, false, Trim::Loops { loops }, None))
+}
+
+/// The circle arc through `samples` (first, middle, last define it; every sample must lie
+/// on it within 1e-9 of its radius), or `None`.
+fn circle_arc(s: &[[f64; 2]]) -> Option<TrimCurve> {
+    let (a, b, c) = (s[0], s[s.len() / 2], s[s.len() - 1]);
+    let d = 2.0 * (a[0] * (b[1] - c[1]) + b[0] * (c[1] - a[1]) + c[0] * (a[1] - b[1]));
+    if d.abs() < 1e-300 {
+        return None;
+    }
+    let sq = |p: [f64; 2]| p[0] * p[0] + p[1] * p[1];
+    let ux = (sq(a) * (b[1] - c[1]) + sq(b) * (c[1] - a[1]) + sq(c) * (a[1] - b[1])) / d;
+    let uy = (sq(a) * (c[0] - b[0]) + sq(b) * (a[0] - c[0]) + sq(c) * (b[0] - a[0])) / d;
+    let center = [ux, uy];
+    let r = (a[0] - ux).hypot(a[1] - uy);
+    if !r.is_finite() || s.iter().any(|p| ((p[0] - ux).hypot(p[1] - uy) - r).abs() > 1e-9 * r.max(1.0)) {
+        return None;
+    }
+    let ang = |p: [f64; 2]| (p[1] - uy).atan2(p[0] - ux);
+    let a0 = ang(a);
+    let (dm, de) = ((ang(b) - a0).rem_euclid(TAU), (ang(c) - a0).rem_euclid(TAU));
+    let sweep = if dm < de { de } else { de - TAU };
+    Some(TrimCurve::Arc { center, radius: r, start_angle: a0, sweep })
+}

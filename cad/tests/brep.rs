@@ -1,0 +1,100 @@
+//! truck-modeling B-rep ↔ Model: a washer with keyway flats and the gear profile built by
+//! truck's builder come back with the same face kinds and volume as our own extrusion.
+use mesometry_cad::brep::{extrude_to_truck, truck_solid_to_model};
+use mesometry_cad::gear::{gear_profile, FlankKind, GearParams};
+use mesometry_cad::{extrude, CadError, ExtrudeOptions, Profile, ProfileEdge, ProfileLoop, ProfileSegment};
+use mesometry_core::{Surface, SurfaceGeometry};
+use std::f64::consts::PI;
+
+/// Washer: outer circle r = 300 (two half arcs), bore r = 100 with flats y = ±90.
+fn washer() -> Profile {
+    let arc = |r: f64, a0: f64, sw: f64| ProfileSegment::Arc { center: [0.0, 0.0], radius: r, start_angle: a0, sweep: sw };
+    let (r, d) = (100.0f64, 90.0f64);
+    let x = (r * r - d * d).sqrt();
+    let b = (d / r).asin();
+    Profile {
+        loops: vec![
+            ProfileLoop {
+                edges: vec![ProfileEdge::new(arc(300.0, 0.0, PI), Some("rim")), ProfileEdge::new(arc(300.0, PI, PI), Some("rim"))],
+            },
+            ProfileLoop {
+                edges: vec![
+                    ProfileEdge::new(arc(r, -b, 2.0 * b), Some("bore")),
+                    ProfileEdge::new(ProfileSegment::Line { from: [x, d], to: [-x, d] }, Some("flat")),
+                    ProfileEdge::new(arc(r, PI - b, 2.0 * b), Some("bore")),
+                    ProfileEdge::new(ProfileSegment::Line { from: [-x, -d], to: [x, -d] }, Some("flat")),
+                ],
+            },
+        ],
+    }
+}
+
+#[test]
+fn washer_round_trips_through_truck_with_exact_faces() {
+    let p = washer();
+    let opts = ExtrudeOptions::default();
+    let solid = extrude_to_truck(&p, &opts).unwrap();
+    let (m, info) = truck_solid_to_model(&solid, "washer", 0.05).unwrap();
+    let ours = extrude(&p, &opts).unwrap();
+    eprintln!("washer via truck: {:?} {info:?}; ours {:?}", m.face_kind_counts(), ours.face_kind_counts());
+    assert_eq!(m.face_kind_counts(), ours.face_kind_counts());
+    assert_eq!(info.polyline_trim_curves, 0);
+    let r = m.mesh.check_closed();
+    assert!(r.is_closed_and_oriented(), "{r:?}");
+    // Exact area: annulus minus the two bore segments beyond the flats.
+    let (rb, d) = (100.0f64, 90.0f64);
+    let seg = rb * rb * (d / rb).acos() - d * (rb * rb - d * d).sqrt();
+    let area = PI * (300.0f64.powi(2) - rb * rb) + 2.0 * seg;
+    let exact = area * 150.0;
+    // Chords within 0.05 µm of the arcs: at most perimeter·tol·h ≈ 1.2e-4 relative.
+    for (name, v) in [("truck", m.mesh.volume()), ("ours", ours.mesh.volume())] {
+        let rel = (v - exact) / exact;
+        eprintln!("{name}: volume rel. error {rel:.2e}");
+        assert!(rel.abs() < 2e-4, "{name}: {rel}");
+    }
+    // Cylinders carry the drawn radii, bores point their outward normal at the axis.
+    for f in &m.faces {
+        if let SurfaceGeometry::Cylinder(c) = &f.surface {
+            assert!((c.radius - 300.0).abs() < 1e-9 || (c.radius - 100.0).abs() < 1e-9, "{}", c.radius);
+            assert_eq!(f.reversed, (c.radius - 100.0).abs() < 1e-9);
+            assert!((c.placement.axis.z.abs() - 1.0).abs() < 1e-12);
+        }
+    }
+    // Every mesh vertex lies on its face's exact surface (truck-meshalgo puts them on the
+    // B-rep; cylinders recognised from truck's rational arcs are exact to rounding).
+    for (t, tri) in m.mesh.triangles.iter().enumerate() {
+        let f = &m.faces[m.mesh.face_ids[t] as usize];
+        for &v in tri {
+            let q = m.mesh.vertices[v as usize];
+            assert!(f.surface.signed_distance(&q).abs() < 1e-7, "{:?}", f.surface.kind());
+        }
+    }
+}
+
+#[test]
+fn gear_profile_round_trips_through_truck() {
+  for flank in [FlankKind::Facets(13), FlankKind::Spline] {
+    let gp = GearParams { flank, ..Default::default() };
+    let p = gear_profile(&gp).unwrap();
+    let opts = ExtrudeOptions { z_top: gp.thickness, ..Default::default() };
+    let solid = extrude_to_truck(&p, &opts).unwrap();
+    let (m, info) = truck_solid_to_model(&solid, "gear", 0.05).unwrap();
+    let ours = extrude(&p, &opts).unwrap();
+    eprintln!("gear via truck: {:?} {info:?}", m.face_kind_counts());
+    assert_eq!(m.face_kind_counts(), ours.face_kind_counts());
+    assert!(m.mesh.check_closed().is_closed_and_oriented());
+    let (vt, vo) = (m.mesh.volume(), ours.mesh.volume());
+    eprintln!("gear volume truck {vt:.1} ours {vo:.1} rel {:.2e}", (vt - vo) / vo);
+    // Both tessellate the same exact solid within 0.05 µm chords.
+    assert!(((vt - vo) / vo).abs() < 5e-4);
+  }
+}
+
+#[test]
+fn drafts_are_unsupported_in_truck_extrusion() {
+    let mut p = washer();
+    p.loops[0].edges[0].draft_deg = 0.5;
+    assert!(matches!(extrude_to_truck(&p, &ExtrudeOptions::default()), Err(CadError::Unsupported(_))));
+    let bad = ExtrudeOptions { z_top: -1.0, ..Default::default() };
+    assert!(matches!(extrude_to_truck(&washer(), &bad), Err(CadError::InvalidParameter(_))));
+}

@@ -1,0 +1,153 @@
+//! `mesometry model`: build a built-in CAD model and write it, or sample its surface.
+use crate::error::CliError;
+use crate::output::{print_json, Context};
+use clap::{Args, ValueEnum};
+use mesometry_cad::{calibration_ball, helical_spring, liga_gear, BallParams, GearParams, SpringParams};
+use mesometry_core::sample::{sample_surface, SampleOptions};
+use mesometry_core::Model;
+use mesometry_formats::{write_cloud, write_model_json, CloudFormat, CloudWriteOptions};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The built-in parts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Part {
+    /// The reference paper's 62-tooth LIGA gear (addendum diameter 664 µm, 150 µm thick).
+    LigaGear,
+    /// The 1/16 in (1587.5 µm) calibration ball.
+    Ball,
+    /// A helical microspring (swept circle on a NURBS surface, planar end caps).
+    Spring,
+}
+
+impl Part {
+    fn name(self) -> &'static str {
+        match self {
+            Part::LigaGear => "liga-gear",
+            Part::Ball => "ball",
+            Part::Spring => "spring",
+        }
+    }
+}
+
+/// Arguments of `mesometry model`.
+#[derive(Debug, Args)]
+#[command(after_help = "Examples:\n  \
+    mesometry model --part liga-gear --out gear.json\n  \
+    mesometry model --part liga-gear --param bore_radius=101 --param inner_hub_draft_deg=0.4 --out as-built.json\n  \
+    mesometry model --part liga-gear --param 'flank=\"spline\"' --out gear-spline.json\n  \
+    mesometry model --part ball --sample 5 --out ball.ply")]
+pub struct ModelArgs {
+    /// Which part to build.
+    #[arg(long, value_enum)]
+    pub part: Part,
+    /// Output file: model JSON (`.json`), or with `--sample` a point cloud (`.xyz`, `.ply`).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Sample the surface every SPACING_UM micrometres (one point per SPACING_UM² of area,
+    /// on the exact surfaces, with outward normals) and write the cloud instead of the model.
+    #[arg(long, value_name = "SPACING_UM")]
+    pub sample: Option<f64>,
+    /// Override one builder parameter, KEY=VALUE (VALUE in JSON; repeatable). The keys are
+    /// the fields of the part's parameter struct, e.g. `bore_radius`, `thickness`,
+    /// `inner_hub_draft_deg`, `web_arms` for the gear; `diameter` for the ball; `turns` for
+    /// the spring. An unknown key is an error that lists the valid ones.
+    #[arg(long = "param", value_name = "KEY=VALUE")]
+    pub params: Vec<String>,
+    /// Print a JSON summary (faces per surface kind, features, volume, area, points) on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `mesometry model`.
+pub fn run(args: &ModelArgs, ctx: &Context) -> Result<(), CliError> {
+    let start = Instant::now();
+    // Check everything about the request before doing any work.
+    if let Some(s) = args.sample {
+        if !(s.is_finite() && s > 0.0) {
+            return Err(CliError::Usage(format!("--sample {s}: the spacing must be a positive number of µm")));
+        }
+        CloudFormat::from_path(&args.out)?;
+    } else if !has_extension(&args.out, "json") {
+        return Err(CliError::Usage(format!(
+            "{}: unsupported model output; write model JSON (.json), or use --sample with .xyz or .ply",
+            args.out.display()
+        )));
+    }
+    let spinner = ctx.spinner(&format!("building {}", args.part.name()));
+    let model = build(args.part, &args.params)?;
+    spinner.finish_and_clear();
+    let mut summary = serde_json::json!({
+        "part": args.part.name(),
+        "out": args.out.display().to_string(),
+        "faces": model.faces.len(),
+        "surface_kinds": model.face_kind_counts(),
+        "features": model.features.iter().map(|f| f.name.clone()).collect::<Vec<_>>(),
+        "triangles": model.mesh.triangles.len(),
+        "volume_um3": model.mesh.volume(),
+        "area_um2": model.mesh.area(),
+        "chordal_tolerance_um": model.chordal_tolerance,
+    });
+    match args.sample {
+        Some(spacing) => {
+            let spinner = ctx.spinner("sampling the surface");
+            let cloud = sample_surface(&model, &SampleOptions { spacing, face_ids: true })
+                .map_err(|e| CliError::Usage(format!("--sample {spacing}: {e}")))?;
+            spinner.finish_and_clear();
+            write_cloud(&args.out, &cloud, &CloudWriteOptions::default())?;
+            summary["points"] = cloud.len().into();
+        }
+        None => write_model_json(&args.out, &model)?,
+    }
+    summary["seconds"] = start.elapsed().as_secs_f64().into();
+    if args.json {
+        print_json(&summary);
+    } else {
+        eprintln!(
+            "{}: {} faces ({}), {} features{} → {}",
+            args.part.name(),
+            model.faces.len(),
+            model.face_kind_counts().iter().map(|(k, n)| format!("{n} {k}")).collect::<Vec<_>>().join(", "),
+            model.features.len(),
+            summary.get("points").map(|p| format!(", {p} points")).unwrap_or_default(),
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn has_extension(p: &Path, ext: &str) -> bool {
+    p.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case(ext))
+}
+
+/// Builds the part with its default parameters overridden by `KEY=VALUE` pairs.
+fn build(part: Part, overrides: &[String]) -> Result<Model, CliError> {
+    Ok(match part {
+        Part::LigaGear => liga_gear(&with_overrides(GearParams::default(), overrides)?)?,
+        Part::Ball => calibration_ball(&with_overrides(BallParams::default(), overrides)?)?,
+        Part::Spring => helical_spring(&with_overrides(SpringParams::default(), overrides)?)?,
+    })
+}
+
+/// Applies `KEY=VALUE` overrides to a parameter struct through its serde form, so every
+/// field is settable and an unknown key or a wrongly typed value is reported by name.
+fn with_overrides<T: Serialize + DeserializeOwned>(defaults: T, overrides: &[String]) -> Result<T, CliError> {
+    let mut v = serde_json::to_value(&defaults).map_err(|e| CliError::Internal(e.to_string()))?;
+    let obj = v.as_object_mut().ok_or_else(|| CliError::Internal("parameters are not a struct".into()))?;
+    let keys: Vec<String> = obj.keys().cloned().collect();
+    for o in overrides {
+        let (k, val) = o
+            .split_once('=')
+            .ok_or_else(|| CliError::Usage(format!("--param {o}: expected KEY=VALUE")))?;
+        let k = k.trim();
+        if !obj.contains_key(k) {
+            return Err(CliError::Usage(format!("--param {o}: unknown key '{k}'; valid keys: {}", keys.join(", "))));
+        }
+        // VALUE is JSON; a bare word that is not JSON is taken as a string.
+        let parsed = serde_json::from_str(val.trim()).unwrap_or_else(|_| serde_json::Value::String(val.trim().into()));
+        obj.insert(k.to_owned(), parsed);
+    }
+    serde_json::from_value(v).map_err(|e| CliError::Usage(format!("--param: {e}")))
+}

@@ -1,0 +1,30 @@
+//! Errors of the command line and their exit codes.
+use thiserror::Error;
+
+/// What can stop a command. Bad input (files, flags, parameters) exits with 2,
+/// everything else with 1.
+#[derive(Debug, Error)]
+pub enum CliError {
+    /// A file could not be read or parsed, or could not be written.
+    #[error(transparent)]
+    Format(#[from] mesometry_formats::FormatError),
+    /// A CAD model could not be built from the given parameters.
+    #[error(transparent)]
+    Cad(#[from] mesometry_cad::CadError),
+    /// A flag's value is unusable (wrong extension, out of range …).
+    #[error("{0}")]
+    Usage(String),
+    /// A failure inside the library that the input did not cause.
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+impl CliError {
+    /// Process exit code: 2 for bad input, 1 for internal failures.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            CliError::Internal(_) => 1,
+            _ => 2,
+        }
+    }
+}
