@@ -11,6 +11,10 @@ pub enum CliError {
     /// A CAD model could not be built from the given parameters.
     #[error(transparent)]
     Cad(#[from] mesometry_cad::CadError),
+    /// The core rejected the request (invalid geometry from the given parameters) or a
+    /// numerical method failed.
+    #[error(transparent)]
+    Core(#[from] mesometry_core::CoreError),
     /// A flag's value is unusable (wrong extension, out of range …).
     #[error("{0}")]
     Usage(String),
@@ -24,6 +28,7 @@ impl CliError {
     pub fn exit_code(&self) -> u8 {
         match self {
             CliError::Internal(_) => 1,
+            CliError::Core(mesometry_core::CoreError::NoConvergence(_)) => 1,
             _ => 2,
         }
     }

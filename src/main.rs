@@ -30,6 +30,14 @@ enum Command {
     /// Read a model JSON or a point cloud and summarise it (faces, features, points,
     /// bounds); reports exactly what is wrong with a malformed file.
     Info(cmd::info::InfoArgs),
+    /// The virtual DVI instrument: render a model in a pose into a stack of block-face
+    /// sections (reflection mode: bright saturated part, dark embedding, partial-volume
+    /// edges, blur, noise, optional voids, particles and artefacts) with its truth file.
+    Simulate(cmd::simulate::SimulateArgs),
+    /// A section stack to a surface point cloud in µm: stuck-pixel repair, section-shift
+    /// correction, averaging to cubic voxels, seeded threshold segmentation, particle
+    /// removal, binary-edge or sub-voxel surface, interior voids.
+    Extract(cmd::extract::ExtractArgs),
 }
 
 fn main() -> ExitCode {
@@ -38,6 +46,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Model(args) => cmd::model::run(&args, &ctx),
         Command::Info(args) => cmd::info::run(&args, &ctx),
+        Command::Simulate(args) => cmd::simulate::run(&args, &ctx),
+        Command::Extract(args) => cmd::extract::run(&args, &ctx),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -38,9 +38,10 @@ fn wavy() -> NurbsSurface {
     surface(|x, y| 60.0 * (TAU * x / 400.0).sin() * (TAU * y / 550.0).cos() + 25.0 * (TAU * (x + 0.6 * y) / 300.0).sin())
 }
 
-/// A gentle bicubic: waves of 20 and 8 µm amplitude and longer wavelengths.
+/// A gentle bicubic: waves of 50 and 20 µm amplitude and longer wavelengths (least
+/// radius of curvature ≈ 150 µm).
 fn gentle() -> NurbsSurface {
-    surface(|x, y| 20.0 * (TAU * x / 700.0).sin() * (TAU * y / 900.0).cos() + 8.0 * (TAU * (x + 0.6 * y) / 600.0).sin())
+    surface(|x, y| 50.0 * (TAU * x / 700.0).sin() * (TAU * y / 900.0).cos() + 20.0 * (TAU * (x + 0.6 * y) / 600.0).sin())
 }
 
 /// Least radius of curvature, from the principal curvatures on a dense parameter grid.
@@ -62,12 +63,35 @@ fn min_curvature_radius(s: &NurbsSurface) -> f64 {
     1.0 / kmax
 }
 
+/// CPU time (user + system) of this process so far, from /proc/self/stat (Linux; clock
+/// ticks of 10 ms), `None` elsewhere.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+/// The 1-minute load average (Linux), `None` elsewhere.
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg").ok()?.split_whitespace().next()?.parse().ok()
+}
+
 fn run(name: &str, s: &NurbsSurface, pts: &[Point3]) {
+    // Optional filter: `cargo bench … -- scan` runs the cases whose name contains "scan".
+    if let Some(f) = std::env::args().skip(1).find(|a| !a.starts_with('-')) {
+        if !name.contains(&f) {
+            return;
+        }
+    }
     let opts = NurbsProjectionOptions::default();
-    let mut best = f64::INFINITY;
+    let (mut best, mut best_cpu) = (f64::INFINITY, f64::INFINITY);
     let mut stats = (0usize, 0usize, 0usize);
-    for _ in 0..3 {
-        let t = Instant::now();
+    let load0 = load_average();
+    for _ in 0..5 {
+        let (t, c0) = (Instant::now(), cpu_seconds());
         let res: Vec<(f64, usize, usize)> = pts
             .par_iter()
             .map(|p| {
@@ -76,17 +100,26 @@ fn run(name: &str, s: &NurbsSurface, pts: &[Point3]) {
             })
             .collect();
         best = best.min(t.elapsed().as_secs_f64());
+        if let (Some(a), Some(b)) = (c0, cpu_seconds()) {
+            best_cpu = best_cpu.min(b - a);
+        }
         stats = res.iter().fold((0, 0, 0), |a, r| (a.0 + r.1, a.1 + r.2, a.2 + usize::from(r.0.is_finite())));
     }
     let n = pts.len() as f64;
+    let threads = rayon::current_num_threads() as f64;
+    let fmt = |x: Option<f64>| x.map_or("?".to_string(), |x| format!("{x:.2}"));
     println!(
-        "  {name:<26} {:>6.2} M points/s  ({:.3} s for {} points, best of 3; mean Newton iterations {:.2}, mean local solves {:.2}, finite {})",
+        "  {name:<26} {:>6.2} M points/s wall  ({:.3} s, best of 5) | {:>5.2} M points/s per {threads} CPU-s ({:.3} CPU-s) | iterations {:.2}, local solves {:.2}, finite {}/{} | load {} → {}",
         n / best / 1e6,
         best,
-        pts.len(),
+        if best_cpu.is_finite() { n / (best_cpu / threads) / 1e6 } else { f64::NAN },
+        best_cpu,
         stats.0 as f64 / n,
         stats.1 as f64 / n,
-        stats.2
+        stats.2,
+        pts.len(),
+        fmt(load0),
+        fmt(load_average()),
     );
 }
 
@@ -123,7 +156,8 @@ fn bench_surface(label: &str, s: &NurbsSurface, n: usize) {
 }
 
 fn main() {
-    let n = 1_000_000;
+    // MESOMETRY_BENCH_POINTS overrides the 10⁶ points (quick runs, profilers).
+    let n = std::env::var("MESOMETRY_BENCH_POINTS").ok().and_then(|s| s.parse().ok()).unwrap_or(1_000_000);
     let w = wavy();
     // Evaluator rate, one thread: S with first and second derivatives.
     let uv: Vec<[f64; 2]> = {

@@ -747,3 +747,99 @@ fn json_round_trip_is_exact_and_validated() {
     let e = serde_json::from_value::<NurbsSurface>(v).unwrap_err();
     assert!(e.to_string().contains("weight"), "{e}");
 }
+
+/// A gentle bicubic (least radius of curvature ≈ 150 µm, like an involute flank or a
+/// free-form LIGA sidewall): 1000 × 1000 µm, waves of 50 and 20 µm amplitude.
+fn gentle() -> NurbsSurface {
+    let n = 16;
+    let k = clamped_uniform(3, n);
+    let mut cps = Vec::new();
+    for i in 0..n {
+        for j in 0..n {
+            let (x, y) = (1000.0 * i as f64 / 15.0, 1000.0 * j as f64 / 15.0);
+            let z = 50.0 * (std::f64::consts::TAU * x / 700.0).sin() * (std::f64::consts::TAU * y / 900.0).cos()
+                + 20.0 * (std::f64::consts::TAU * (x + 0.6 * y) / 600.0).sin();
+            cps.push(Point3::new(x, y, z));
+        }
+    }
+    NurbsSurface::try_new(3, 3, k.clone(), k, n, n, cps, None).unwrap()
+}
+
+#[test]
+fn low_degree_fast_evaluator_matches_independent_cox_de_boor() {
+    // Degrees ≤ 3 are evaluated from a piecewise power form; check every degree pair,
+    // rational (random weights) and not, on non-uniform knots with a repeated interior
+    // knot, against the recursive reference.
+    let mut r = rng(31);
+    for p in 1..=3 {
+        for q in 1..=3 {
+            for rational in [false, true] {
+                let (nu, nv) = (p + 4, q + 3);
+                let knots = |deg: usize, n: usize, r: &mut ChaCha8Rng| {
+                    let mut inner: Vec<f64> = (0..n - deg - 1).map(|_| r.random_range(0.05..0.95)).collect();
+                    inner.sort_by(f64::total_cmp);
+                    if deg >= 2 && inner.len() >= 2 {
+                        inner[1] = inner[0]; // a double knot (multiplicity ≤ degree)
+                    }
+                    let mut k = vec![0.0; deg + 1];
+                    k.extend(inner);
+                    k.extend(vec![1.0; deg + 1]);
+                    k
+                };
+                let (ku, kv) = (knots(p, nu, &mut r), knots(q, nv, &mut r));
+                let cps: Vec<Point3> = (0..nu * nv)
+                    .map(|_| Point3::new(r.random_range(-300.0..300.0), r.random_range(-300.0..300.0), r.random_range(-300.0..300.0)))
+                    .collect();
+                let w = rational.then(|| (0..nu * nv).map(|_| r.random_range(0.3..3.0)).collect());
+                let s = NurbsSurface::try_new(p, q, ku, kv, nu, nv, cps, w).unwrap();
+                let refe = Reference::new(&s);
+                for k in 0..400 {
+                    let (u, v) = if k < 4 { ((k % 2) as f64, (k / 2) as f64) } else { (r.random_range(0.0..=1.0), r.random_range(0.0..=1.0)) };
+                    let a = s.eval(u, v);
+                    let b = refe.eval(u, v);
+                    let got = [a.point.coords, a.du, a.dv, a.duu, a.duv, a.dvv];
+                    // Derivative k scales as size / width^k with width ≥ ~1/(spans) here;
+                    // both sides sum ≤ 16 terms of that size (weights within 10×), so
+                    // agreement is to ~1e-13 relative; 1e-10 leaves margin for the
+                    // quotient rule's amplification by the weight ratio.
+                    for (o, g) in got.iter().enumerate() {
+                        let scale = b[0].norm().max(s.size()) * [1.0, 10.0, 10.0, 100.0, 100.0, 100.0][o];
+                        assert!((g - b[o]).norm() <= 1e-10 * scale, "({p}, {q}) rational {rational}: derivative {o} at ({u}, {v}): {g} vs {}", b[o]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn scan_like_points_match_brute_force_on_wavy_and_gentle_surfaces() {
+    // Points within ±2 µm of the surface (about one voxel, what a measured cloud looks
+    // like): the fast path (one Newton run, neighbours pruned by their boxes) must still
+    // give the global foot point. Tolerance as in the 10k test (1e-9 of the size, ~10⁴
+    // times the rounding of the distances).
+    for (name, s) in [("wavy", wavy()), ("gentle", gentle())] {
+        let band = 2.0 / s.size();
+        let pts = near_points(&s, 2000, band, 41);
+        let (worst, within10, mean_it, mean_solves) = compare_with_brute(&s, &pts, 301);
+        println!(
+            "{name}, ±2 µm: max |d − d_brute| = {worst:.3e} of size; ≤ 10 iterations {:.2} %; mean iterations {mean_it:.2}; mean local solves {mean_solves:.2}",
+            100.0 * within10
+        );
+        assert!(worst <= 1e-9, "{name}: {worst:e}");
+        assert!(within10 >= 0.99, "{name}: {within10}");
+    }
+}
+
+#[test]
+fn gentle_surface_matches_brute_force_near_and_in_its_box() {
+    // Both sides of the surface, out to beyond the ±5 % band: the sign-aware convexity
+    // certificate must not skip a competing minimum.
+    let s = gentle();
+    let mut pts = box_points(&s, 1500, 0.1, 51);
+    pts.extend(near_points(&s, 1500, 0.05, 52));
+    let (worst, within10, mean_it, mean_solves) = compare_with_brute(&s, &pts, 301);
+    println!("gentle: max |d − d_brute| = {worst:.3e} of size; ≤ 10 iterations {:.2} %; mean iterations {mean_it:.2}; mean local solves {mean_solves:.2}", 100.0 * within10);
+    assert!(worst <= 1e-9, "{worst:e}");
+    assert!(within10 >= 0.99);
+}

@@ -406,7 +406,8 @@ impl FormatError {
         }
     }
 
-    pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
+    /// An I/O error on `path` (opening, reading, writing or renaming it).
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
         FormatError::Io { path: path.to_owned(), source }
     }
 }

@@ -19,11 +19,13 @@ pub mod ds;
 pub mod error;
 pub mod model_json;
 pub mod ply;
+pub mod volume;
 pub mod xyz;
 
 pub use error::{FormatError, FormatErrorKind, Position, Result};
 pub use model_json::{read_model_json, write_model_json};
 pub use ply::{PlyEncoding, PlyPrecision, PlyWriteOptions};
+pub use volume::{format_from_path, StackFormat, StackInfo, StackReader, StackWriter};
 
 use mesometry_core::PointCloud;
 use std::path::Path;

@@ -1,36 +1,12 @@
 //! `mesometry model`: build a built-in CAD model and write it, or sample its surface.
 use crate::error::CliError;
 use crate::output::{print_json, Context};
-use clap::{Args, ValueEnum};
-use mesometry_cad::{calibration_ball, helical_spring, liga_gear, BallParams, GearParams, SpringParams};
+use super::part::{build, Part};
+use clap::Args;
 use mesometry_core::sample::{sample_surface, SampleOptions};
-use mesometry_core::Model;
 use mesometry_formats::{write_cloud, write_model_json, CloudFormat, CloudWriteOptions};
-use serde::de::DeserializeOwned;
-use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// The built-in parts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Part {
-    /// The reference paper's 62-tooth LIGA gear (addendum diameter 664 µm, 150 µm thick).
-    LigaGear,
-    /// The 1/16 in (1587.5 µm) calibration ball.
-    Ball,
-    /// A helical microspring (swept circle on a NURBS surface, planar end caps).
-    Spring,
-}
-
-impl Part {
-    fn name(self) -> &'static str {
-        match self {
-            Part::LigaGear => "liga-gear",
-            Part::Ball => "ball",
-            Part::Spring => "spring",
-        }
-    }
-}
 
 /// Arguments of `mesometry model`.
 #[derive(Debug, Args)]
@@ -77,7 +53,7 @@ pub fn run(args: &ModelArgs, ctx: &Context) -> Result<(), CliError> {
         )));
     }
     let spinner = ctx.spinner(&format!("building {}", args.part.name()));
-    let model = build(args.part, &args.params)?;
+    let model = build(args.part, &args.params)?.model;
     spinner.finish_and_clear();
     let mut summary = serde_json::json!({
         "part": args.part.name(),
@@ -120,34 +96,4 @@ pub fn run(args: &ModelArgs, ctx: &Context) -> Result<(), CliError> {
 
 fn has_extension(p: &Path, ext: &str) -> bool {
     p.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case(ext))
-}
-
-/// Builds the part with its default parameters overridden by `KEY=VALUE` pairs.
-fn build(part: Part, overrides: &[String]) -> Result<Model, CliError> {
-    Ok(match part {
-        Part::LigaGear => liga_gear(&with_overrides(GearParams::default(), overrides)?)?,
-        Part::Ball => calibration_ball(&with_overrides(BallParams::default(), overrides)?)?,
-        Part::Spring => helical_spring(&with_overrides(SpringParams::default(), overrides)?)?,
-    })
-}
-
-/// Applies `KEY=VALUE` overrides to a parameter struct through its serde form, so every
-/// field is settable and an unknown key or a wrongly typed value is reported by name.
-fn with_overrides<T: Serialize + DeserializeOwned>(defaults: T, overrides: &[String]) -> Result<T, CliError> {
-    let mut v = serde_json::to_value(&defaults).map_err(|e| CliError::Internal(e.to_string()))?;
-    let obj = v.as_object_mut().ok_or_else(|| CliError::Internal("parameters are not a struct".into()))?;
-    let keys: Vec<String> = obj.keys().cloned().collect();
-    for o in overrides {
-        let (k, val) = o
-            .split_once('=')
-            .ok_or_else(|| CliError::Usage(format!("--param {o}: expected KEY=VALUE")))?;
-        let k = k.trim();
-        if !obj.contains_key(k) {
-            return Err(CliError::Usage(format!("--param {o}: unknown key '{k}'; valid keys: {}", keys.join(", "))));
-        }
-        // VALUE is JSON; a bare word that is not JSON is taken as a string.
-        let parsed = serde_json::from_str(val.trim()).unwrap_or_else(|_| serde_json::Value::String(val.trim().into()));
-        obj.insert(k.to_owned(), parsed);
-    }
-    serde_json::from_value(v).map_err(|e| CliError::Usage(format!("--param: {e}")))
 }

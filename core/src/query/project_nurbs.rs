@@ -13,13 +13,28 @@
 //! knot spans, precomputed by [`NurbsSurface::try_new`]). With positive weights a leaf lies
 //! in the convex hull of its control points, hence in their oriented box, so the distance
 //! to that box is a rigorous lower bound; leaves (and hierarchy nodes) whose bound is not
-//! below the best distance found so far are pruned, the rest are visited nearest first.
-//! The first leaf seeds a Newton run over the whole domain from the nearest of its 5 × 5
-//! samples; every later leaf that survives the bound is searched by Newton restricted to
-//! it (or over the domain, when one of its samples already beats the best). Leaves are
-//! small enough (their control polygon turns < 20°) that the distance is unimodal on each
-//! except for query points near a focal point of the surface, where competing minima are
-//! nearly equidistant.
+//! below the best distance are pruned. Two passes:
+//!
+//! 1. The hierarchy is walked nearer child first, collecting every leaf whose box is
+//!    nearer than the nearest of the 5 × 5 seed samples seen so far (samples lie on the
+//!    surface, so that is an upper bound of the distance).
+//! 2. One Newton run over the whole domain starts from the nearest sample moved by a
+//!    Gauss–Newton step in its tangent plane (stored, so free). Its distance prunes the
+//!    collected leaves again; the survivors are visited nearest box first. A leaf on
+//!    which F is provably convex for this query (the distance found is below the leaf's
+//!    convexity radius on the query's side, see below) is skipped when it holds the
+//!    foot point found, else searched by one Newton run restricted to it; any other leaf
+//!    is searched from every sample that is a local minimum of its sample grid and close
+//!    enough to hide a better point (plus 1-D runs along the domain boundary).
+//!
+//! Convexity: on the surface the Hessian of F is g + (r·n)·II (first and second
+//! fundamental forms, r = S − p), positive definite while |r·n| times the principal
+//! curvatures bending towards p stays below 1. Each leaf stores half the least radius of
+//! curvature on each side (from a 5 × 5 grid); the side of p is read off the leaf's
+//! normal-aligned box. Leaves are small enough (their control polygon turns < 20°) that
+//! where F is convex on the part of the leaf within the best distance, a local minimum is
+//! the leaf's minimum; past a focal point competing minima are possible and the
+//! multi-seed search handles them.
 // Index loops mirror the textbook algorithms (P&T) over several parallel arrays.
 #![allow(clippy::needless_range_loop)]
 use crate::shape::NurbsSurface;
@@ -105,6 +120,8 @@ struct Local {
     d2: f64,
     iterations: usize,
     converged: bool,
+    /// S and its derivatives at `uv` (saves re-evaluating the winner).
+    d: SurfaceDerivs,
 }
 
 /// 1-D Newton step for g = F', h = F''; Gauss–Newton (`a` = ‖S_t‖²) when h ≤ 0.
@@ -218,7 +235,7 @@ fn newton(s: &NurbsSurface, p: &Vector3, uv0: [f64; 2], bounds: [[f64; 2]; 2], t
             break;
         }
     }
-    Local { uv, d2: f, iterations, converged }
+    Local { uv, d2: f, iterations, converged, d }
 }
 
 /// Squared pruning threshold: a bound must beat the best distance by more than `tol`.
@@ -228,7 +245,37 @@ fn threshold(d2: f64, tol: f64) -> f64 {
     t * t
 }
 
+/// A leaf that survived the first pass: its box bound and its nearest seed sample.
+#[derive(Clone, Copy)]
+struct Candidate {
+    leaf: u32,
+    lb: f64,
+    sd2: f64,
+    /// Global index of the nearest sample.
+    sk: u32,
+}
+
+/// Per-query work space: the candidate leaves and the hierarchy traversal stack.
+#[derive(Default)]
+struct Scratch {
+    cands: Vec<Candidate>,
+    stack: Vec<(u32, f64)>,
+}
+
+thread_local! {
+    /// Per-thread work space, reused so that a query does not allocate.
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+}
+
 fn project(s: &NurbsSurface, p: &Point3, o: &NurbsProjectionOptions) -> NurbsProjection {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut buf) => project_in(s, p, o, &mut buf),
+        Err(_) => project_in(s, p, o, &mut Scratch::default()),
+    })
+}
+
+fn project_in(s: &NurbsSurface, p: &Point3, o: &NurbsProjectionOptions, scratch: &mut Scratch) -> NurbsProjection {
+    let Scratch { cands, stack } = scratch;
     let c = s.cache();
     let (du, dv) = s.domain();
     let dom = [du, dv];
@@ -249,20 +296,18 @@ fn project(s: &NurbsSurface, p: &Point3, o: &NurbsProjectionOptions) -> NurbsPro
         };
     }
     let pa = [p.x, p.y, p.z];
-    let mut best: Option<(Local, bool)> = None; // (solve, ran over the whole domain)
-    let mut thr = f64::INFINITY;
-    let mut local_solves = 0;
+    const G: usize = NurbsSurface::SAMPLE_GRID;
 
-    // Depth-first, nearer child first. A balanced median-split tree over < 2³² leaves is
-    // at most 33 deep, and the stack never holds more than depth + 1 entries.
-    const STACK: usize = 80;
-    let mut stack = [(0u32, 0.0f64); STACK];
-    stack[0] = (0, c.nodes[0].lower_bound2(&pa));
-    let mut sp = 1;
-    while sp > 0 {
-        sp -= 1;
-        let (ni, lb) = stack[sp];
-        if lb >= thr {
+    // Pass 1: every leaf whose box is nearer than the nearest seed sample seen so far
+    // (an upper bound of the distance: samples lie on the surface). Depth-first, nearer
+    // child first, so the bound shrinks early.
+    cands.clear();
+    stack.clear();
+    let mut ub2 = f64::INFINITY;
+    let mut seed: Option<(usize, usize)> = None; // (leaf, sample)
+    stack.push((0, c.nodes[0].lower_bound2(&pa)));
+    while let Some((ni, lb)) = stack.pop() {
+        if lb >= ub2 {
             continue;
         }
         let node = &c.nodes[ni as usize];
@@ -270,115 +315,145 @@ fn project(s: &NurbsSurface, p: &Point3, o: &NurbsProjectionOptions) -> NurbsPro
             let (a, b) = (ni + 1, node.first);
             let (la, lb_) = (c.nodes[a as usize].lower_bound2(&pa), c.nodes[b as usize].lower_bound2(&pa));
             let ((near, ln), (far, lf)) = if la <= lb_ { ((a, la), (b, lb_)) } else { ((b, lb_), (a, la)) };
-            if lf < thr && sp < STACK {
-                stack[sp] = (far, lf);
-                sp += 1;
+            if lf < ub2 {
+                stack.push((far, lf));
             }
-            if ln < thr && sp < STACK {
-                stack[sp] = (near, ln);
-                sp += 1;
+            if ln < ub2 {
+                stack.push((near, ln));
             }
             continue;
         }
         for li in node.first as usize..(node.first + node.count) as usize {
-            let leaf = &c.leaves[li];
-            if leaf.lower_bound2(&pa) >= thr {
+            let lb = c.leaves[li].lower_bound2(&pa);
+            if lb >= ub2 {
                 continue;
             }
-            const G: usize = NurbsSurface::SAMPLE_GRID;
-            let smp = &c.samples[G * G * li..G * G * (li + 1)];
-            let mut sd = [0.0f64; G * G];
-            let (mut sd2, mut suv) = (f64::INFINITY, [leaf.u[0], leaf.v[0]]);
-            for (k, x) in smp.iter().enumerate() {
-                let e = [x.p[0] - pa[0], x.p[1] - pa[1], x.p[2] - pa[2]];
-                sd[k] = e[0] * e[0] + e[1] * e[1] + e[2] * e[2];
-                if sd[k] < sd2 {
-                    sd2 = sd[k];
-                    suv = x.uv;
-                }
-            }
-            let leaf_bounds = [leaf.u, leaf.v];
-            // Within the leaf's convex radius a local minimum is the leaf's minimum;
-            // beyond it (near or past a focal point) competing minima are possible, and
-            // every sample that is a local minimum of the sample grid and close enough to
-            // hide a better point (within the sample slack) seeds a search; on the domain
-            // boundary also a 1-D search along it.
-            let safe = best.is_some_and(|(b, _): (Local, bool)| b.d2.sqrt() <= leaf.convex_radius);
-            if !safe {
-                let reach = best.map_or(f64::INFINITY, |(b, _)| (b.d2.sqrt() + leaf.sample_slack).powi(2));
-                for k in 0..G * G {
-                    let (a, b) = (k / G, k % G);
-                    if sd[k] > reach {
-                        continue;
-                    }
-                    let mut is_min = true;
-                    for a2 in a.saturating_sub(1)..=(a + 1).min(G - 1) {
-                        for b2 in b.saturating_sub(1)..=(b + 1).min(G - 1) {
-                            if sd[a2 * G + b2] < sd[k] {
-                                is_min = false;
-                            }
-                        }
-                    }
-                    // Along a domain edge, minima of the edge itself (KKT points there)
-                    // compete too: 1-D local minima of the samples on it.
-                    let uv = smp[k].uv;
-                    let edge_u = uv[0] == du[0] || uv[0] == du[1];
-                    let edge_v = uv[1] == dv[0] || uv[1] == dv[1];
-                    let min_along_v = (b == 0 || sd[k - 1] >= sd[k]) && (b == G - 1 || sd[k + 1] >= sd[k]);
-                    let min_along_u = (a == 0 || sd[k - G] >= sd[k]) && (a == G - 1 || sd[k + G] >= sd[k]);
-                    let mut runs = [None; 3];
-                    if is_min {
-                        runs[0] = Some(newton(s, &pv, uv, leaf_bounds, tol, max_it));
-                    }
-                    if edge_u && min_along_v {
-                        runs[1] = Some(newton(s, &pv, uv, [[uv[0], uv[0]], leaf.v], tol, max_it));
-                    }
-                    if edge_v && min_along_u {
-                        runs[2] = Some(newton(s, &pv, uv, [leaf.u, [uv[1], uv[1]]], tol, max_it));
-                    }
-                    for run in runs.into_iter().flatten() {
-                        local_solves += 1;
-                        if best.is_none_or(|(b, _)| run.d2 < b.d2) {
-                            best = Some((run, false));
-                            thr = threshold(run.d2, tol);
-                        }
-                    }
-                }
-            }
-            let (run, whole) = match best {
-                None => (newton(s, &pv, suv, dom, tol, max_it), true),
-                Some((b, whole)) => {
-                    let inside = (leaf.u[0]..=leaf.u[1]).contains(&b.uv[0]) && (leaf.v[0]..=leaf.v[1]).contains(&b.uv[1]);
-                    if safe && whole && b.converged && inside {
-                        // b is a local minimum over the domain lying in this leaf: by
-                        // unimodality it is also the leaf's minimum.
-                        continue;
-                    }
-                    if sd2 < b.d2 {
-                        (newton(s, &pv, suv, dom, tol, max_it), true)
-                    } else {
-                        // Next to the best foot point the leaf's minimum is usually on
-                        // the shared edge: start there.
-                        let (wu, wv) = (leaf.u[1] - leaf.u[0], leaf.v[1] - leaf.v[0]);
-                        let gap_u = (leaf.u[0] - b.uv[0]).max(b.uv[0] - leaf.u[1]).max(0.0);
-                        let gap_v = (leaf.v[0] - b.uv[1]).max(b.uv[1] - leaf.v[1]).max(0.0);
-                        let seed = if gap_u <= wu && gap_v <= wv { b.uv } else { suv };
-                        (newton(s, &pv, seed, leaf_bounds, tol, max_it), false)
-                    }
-                }
-            };
-            local_solves += 1;
-            if best.is_none_or(|(b, _)| run.d2 < b.d2) {
-                best = Some((run, whole));
-                thr = threshold(run.d2, tol);
+            let (sd2, sk) = c.nearest_sample(li, &pa);
+            cands.push(Candidate { leaf: li as u32, lb, sd2, sk: sk as u32 });
+            if sd2 < ub2 {
+                ub2 = sd2;
+                seed = Some((li, sk));
             }
         }
     }
 
-    let (mut b, whole) = match best {
-        Some(x) => x,
-        None => (newton(s, &pv, centre, dom, tol, max_it), true),
-    };
+    // The nearest sample seeds a Newton run over the whole domain: usually the answer,
+    // and in any case a distance that prunes most candidates.
+    let start = seed.map_or(centre, |(li, sk)| {
+        let l = &c.leaves[li];
+        c.tangent_seed(sk, &pa, [l.u, l.v])
+    });
+    let first = newton(s, &pv, start, dom, tol, max_it);
+    let mut local_solves = 1;
+    let mut best: (Local, bool) = (first, true); // (solve, ran over the whole domain)
+    let mut thr = threshold(first.d2, tol);
+
+    // Pass 2: the candidates that can still beat it, nearest box first.
+    cands.retain(|k| k.lb < thr);
+    cands.sort_unstable_by(|a, b| a.lb.total_cmp(&b.lb));
+    for cand in cands.iter() {
+        if cand.lb >= thr {
+            continue;
+        }
+        let li = cand.leaf as usize;
+        let leaf = &c.leaves[li];
+        if !c.leaf_may_beat(li, &pa, thr) {
+            continue;
+        }
+        let smp = &c.samples[G * G * li..G * G * (li + 1)];
+        let sd2 = cand.sd2;
+        let leaf_bounds = [leaf.u, leaf.v];
+        // Within the leaf's convex radius a local minimum is the leaf's minimum;
+        // beyond it (near or past a focal point) competing minima are possible, and
+        // every sample that is a local minimum of the sample grid and close enough to
+        // hide a better point (within the sample slack) seeds a search; on the domain
+        // boundary also a 1-D search along it.
+        let db = best.0.d2.sqrt();
+        let safe = db <= leaf.convex_radius(&pa, db);
+        let tseed = c.tangent_seed(cand.sk as usize, &pa, leaf_bounds);
+        // Whether the leaf-restricted run from `tseed` has been done already.
+        let mut tseed_done = false;
+        if !safe {
+            let mut sd = [0.0f64; G * G];
+            for (k, x) in smp.iter().enumerate() {
+                let e = [x.p[0] - pa[0], x.p[1] - pa[1], x.p[2] - pa[2]];
+                sd[k] = e[0] * e[0] + e[1] * e[1] + e[2] * e[2];
+            }
+            let reach = (best.0.d2.sqrt() + leaf.sample_slack).powi(2);
+            for k in 0..G * G {
+                let (a, b) = (k / G, k % G);
+                if sd[k] > reach {
+                    continue;
+                }
+                let mut is_min = true;
+                for a2 in a.saturating_sub(1)..=(a + 1).min(G - 1) {
+                    for b2 in b.saturating_sub(1)..=(b + 1).min(G - 1) {
+                        if sd[a2 * G + b2] < sd[k] {
+                            is_min = false;
+                        }
+                    }
+                }
+                // Along a domain edge, minima of the edge itself (KKT points there)
+                // compete too: 1-D local minima of the samples on it.
+                let uv = smp[k].uv;
+                let edge_u = uv[0] == du[0] || uv[0] == du[1];
+                let edge_v = uv[1] == dv[0] || uv[1] == dv[1];
+                let min_along_v = (b == 0 || sd[k - 1] >= sd[k]) && (b == G - 1 || sd[k + 1] >= sd[k]);
+                let min_along_u = (a == 0 || sd[k - G] >= sd[k]) && (a == G - 1 || sd[k + G] >= sd[k]);
+                let mut runs = [None; 3];
+                if is_min {
+                    let kg = G * G * li + k;
+                    tseed_done |= kg == cand.sk as usize;
+                    runs[0] = Some(newton(s, &pv, c.tangent_seed(kg, &pa, leaf_bounds), leaf_bounds, tol, max_it));
+                }
+                if edge_u && min_along_v {
+                    runs[1] = Some(newton(s, &pv, uv, [[uv[0], uv[0]], leaf.v], tol, max_it));
+                }
+                if edge_v && min_along_u {
+                    runs[2] = Some(newton(s, &pv, uv, [leaf.u, [uv[1], uv[1]]], tol, max_it));
+                }
+                for run in runs.into_iter().flatten() {
+                    local_solves += 1;
+                    if run.d2 < best.0.d2 {
+                        best = (run, false);
+                        thr = threshold(run.d2, tol);
+                    }
+                }
+            }
+        }
+        if cand.lb >= thr || !c.leaf_may_beat(li, &pa, thr) {
+            // The seeds found a point that the leaf's boxes cannot beat.
+            continue;
+        }
+        let (b, whole) = best;
+        let inside = (leaf.u[0]..=leaf.u[1]).contains(&b.uv[0]) && (leaf.v[0]..=leaf.v[1]).contains(&b.uv[1]);
+        if safe && whole && b.converged && inside {
+            // b is a local minimum over the domain lying in this leaf: by unimodality it
+            // is also the leaf's minimum.
+            continue;
+        }
+        let run = if sd2 < b.d2 {
+            (newton(s, &pv, tseed, dom, tol, max_it), true)
+        } else {
+            // Next to the best foot point the leaf's minimum is usually on the shared
+            // edge: start there.
+            let (wu, wv) = (leaf.u[1] - leaf.u[0], leaf.v[1] - leaf.v[0]);
+            let gap_u = (leaf.u[0] - b.uv[0]).max(b.uv[0] - leaf.u[1]).max(0.0);
+            let gap_v = (leaf.v[0] - b.uv[1]).max(b.uv[1] - leaf.v[1]).max(0.0);
+            let adjacent = gap_u <= wu && gap_v <= wv;
+            if !adjacent && tseed_done {
+                continue;
+            }
+            (newton(s, &pv, if adjacent { b.uv } else { tseed }, leaf_bounds, tol, max_it), false)
+        };
+        local_solves += 1;
+        if run.0.d2 < best.0.d2 {
+            best = run;
+            thr = threshold(run.0.d2, tol);
+        }
+    }
+
+    let (mut b, whole) = best;
     if !whole {
         // The best came from a leaf-restricted solve; let it move across leaf edges.
         let polish = newton(s, &pv, b.uv, dom, tol, max_it);
@@ -388,7 +463,7 @@ fn project(s: &NurbsSurface, p: &Point3, o: &NurbsProjectionOptions) -> NurbsPro
     }
 
     let uv = b.uv;
-    let d = s.eval(uv[0], uv[1]);
+    let d = b.d;
     let r = pv - d.point.coords;
     let dist = r.norm();
     let (normal, singular) = natural_normal(s, uv, &d, &r);
@@ -435,3 +510,4 @@ fn natural_normal(s: &NurbsSurface, uv: [f64; 2], d: &SurfaceDerivs, r: &Vector3
     }
     (Vector3::z(), true)
 }
+

@@ -2,6 +2,10 @@
 //! second derivatives (Piegl & Tiller, *The NURBS Book*, 2nd ed., A2.3 for the basis
 //! function derivatives and A4.4 / Eq. 4.20 for the rational quotient rule).
 //!
+//! Degrees ≤ 3 (the common case) are evaluated from a piecewise power form built at
+//! construction: per knot-span pair the homogeneous patch as a polynomial in the span's
+//! centred local parameters, so one evaluation is two Horner passes with no division.
+//!
 //! Construction also precomputes the acceleration data of the global point projection
 //! ([`crate::query`]): every knot span is converted to Bézier form by knot insertion
 //! (A5.1), split into a few sub-patches ("leaves") when its control net turns much, and
@@ -328,9 +332,15 @@ pub(crate) struct NurbsCache {
     pub(crate) size: f64,
     /// Leaves in BVH order.
     pub(crate) leaves: Vec<Leaf>,
+    /// Sub-patch boxes, [`LEAF_SUB`]² per leaf (see [`Leaf::sub_first`]): de Casteljau
+    /// halves of the leaf's Bézier net, each box aligned with its own centre normal, so
+    /// thinner than the leaf's box and a sharper bound.
+    sub_boxes: Vec<Obb>,
     /// `NurbsSurface::SAMPLE_GRID`² seed samples per leaf, row-major in (u, v); `leaves[k]` owns
     /// `samples[k·G² .. (k+1)·G²]`.
     pub(crate) samples: Vec<Sample>,
+    /// S_u and S_v at every sample, same order (read only for the chosen seed).
+    sample_tangents: Vec<[[f64; 3]; 2]>,
     /// BVH over the leaves; node 0 is the root.
     pub(crate) nodes: Vec<BvhNode>,
 }
@@ -476,18 +486,79 @@ pub(crate) struct Leaf {
     /// Axis-aligned box of the control points (for the hierarchy).
     aabb_lo: [f64; 3],
     aabb_hi: [f64; 3],
-    /// Below this distance from a query point the squared distance is convex on the
-    /// leaf. The Hessian of ½‖S − p‖² is G + [r·S_uu r·S_uv; r·S_uv r·S_vv] ⪰ G − ‖r‖·M
-    /// with G = JᵀJ and M the matrix of the norms |S_ij|; the radius is half the least
-    /// ‖r‖ making G − ‖r‖·M singular over a 5 × 5 grid of the leaf (the factor ½ covers
-    /// the variation between grid points).
-    pub(crate) convex_radius: f64,
+    /// Convexity radii. On the surface the Hessian of F = ½‖S − p‖² is g + (r·n)·II
+    /// (r = S − p, g and II the first and second fundamental forms; coordinate-free, and
+    /// equal to the parametric Hessian at every critical point), positive definite while
+    /// |r·n|·κ < 1 for the principal curvatures κ that bend towards p. `convex_radius_pos`
+    /// is for query points on the +n side (n the natural normal), half of 1 / max(κ₁, 0)
+    /// over a 5 × 5 grid of the leaf; `convex_radius_neg` for the −n side, with
+    /// max(−κ₂, 0); the factor ½ covers the variation between grid points.
+    pub(crate) convex_radius_pos: f64,
+    pub(crate) convex_radius_neg: f64,
+    /// tan of (1.5 ×) the largest angle between the natural normal on the leaf's grid
+    /// and the box's third axis (the normal at the centre); infinite when the box is not
+    /// normal-aligned. A query point at height h above the box sees r·n of one sign on
+    /// every leaf point within distance d when h > d·tan.
+    pub(crate) normal_spread_tan: f64,
     /// Half the largest sample-cell diagonal in space: every point of the leaf is this
     /// close to a sample (up to the cells' curvature).
     pub(crate) sample_slack: f64,
+    /// Index of the first of the leaf's [`LEAF_SUB`]² sub-patch boxes in
+    /// [`NurbsCache::sub_boxes`].
+    sub_first: u32,
+}
+
+/// Sub-patches per leaf side for the refined lower bound (a power of 2).
+const LEAF_SUB: usize = 2;
+
+/// An oriented box containing a sub-patch: origin, orthonormal axes (rows), extents.
+#[derive(Clone, Copy)]
+struct Obb {
+    origin: [f64; 3],
+    axes: [[f64; 3]; 3],
+    lo: [f64; 3],
+    hi: [f64; 3],
+}
+
+impl Obb {
+    #[inline]
+    fn lower_bound2(&self, p: &[f64; 3]) -> f64 {
+        let d = [p[0] - self.origin[0], p[1] - self.origin[1], p[2] - self.origin[2]];
+        let mut s = 0.0;
+        for k in 0..3 {
+            let a = &self.axes[k];
+            let t = a[0] * d[0] + a[1] * d[1] + a[2] * d[2];
+            let e = (self.lo[k] - t).max(t - self.hi[k]).max(0.0);
+            s += e * e;
+        }
+        s
+    }
 }
 
 impl Leaf {
+    /// The distance below which F is provably convex on the leaf for the query `p`,
+    /// given that only leaf points within `d` of `p` matter (the sublevel set of the
+    /// best distance found): the radius of the side `p` is on when the box tells it,
+    /// else the smaller one.
+    #[inline]
+    pub(crate) fn convex_radius(&self, p: &[f64; 3], d: f64) -> f64 {
+        let both = self.convex_radius_pos.min(self.convex_radius_neg);
+        if !(d * self.normal_spread_tan).is_finite() {
+            return both;
+        }
+        let a = &self.axes[2];
+        let t = a[0] * (p[0] - self.origin[0]) + a[1] * (p[1] - self.origin[1]) + a[2] * (p[2] - self.origin[2]);
+        // (p − S)·n ≥ gap·cos β − ‖p − S‖·sin β > 0 for every leaf point S within d.
+        let need = d * self.normal_spread_tan;
+        if t - self.hi[2] > need {
+            self.convex_radius_pos
+        } else if self.lo[2] - t > need {
+            self.convex_radius_neg
+        } else {
+            both
+        }
+    }
+
     /// Squared distance from `p` to the oriented box: a lower bound of the squared
     /// distance from `p` to the sub-patch.
     #[inline]
@@ -594,6 +665,7 @@ impl NurbsCache {
         let (bv, net) = to_bezier_v(&knot_vector(&bv, q), q, net, &split_v);
 
         let mut leaves = Vec::with_capacity((bu.len() - 1) * (bv.len() - 1));
+        let mut sub_boxes = Vec::with_capacity(leaves.capacity() * LEAF_SUB * LEAF_SUB);
         for su in 0..bu.len() - 1 {
             for sv in 0..bv.len() - 1 {
                 let pts: Vec<[f64; 3]> = (0..=p)
@@ -606,13 +678,24 @@ impl NurbsCache {
                 let (u, v) = ([bu[su], bu[su + 1]], [bv[sv], bv[sv + 1]]);
                 let d = eval.eval(0.5 * (u[0] + u[1]), 0.5 * (v[0] + v[1]));
                 let mut leaf = make_leaf(u, v, &pts, &d);
-                leaf.convex_radius = convex_radius(&eval, u, v);
+                let block: Net = (0..=p).map(|a| net[su * p + a][sv * q..=sv * q + q].to_vec()).collect();
+                leaf.sub_first = sub_boxes.len() as u32;
+                for (sub_u, sub_v, sub_net) in subdivide(block, u, v) {
+                    let pts: Vec<[f64; 3]> = sub_net.iter().flatten().map(|h| [h[0] / h[3], h[1] / h[3], h[2] / h[3]]).collect();
+                    let d = eval.eval(0.5 * (sub_u[0] + sub_u[1]), 0.5 * (sub_v[0] + sub_v[1]));
+                    let l = make_leaf(sub_u, sub_v, &pts, &d);
+                    sub_boxes.push(Obb { origin: l.origin, axes: l.axes, lo: l.lo, hi: l.hi });
+                }
+                let normal_aligned = leaf.axes[2] == d.normal().map_or([f64::NAN; 3], |n| [n.x, n.y, n.z]);
+                (leaf.convex_radius_pos, leaf.convex_radius_neg, leaf.normal_spread_tan) =
+                    convexity(&eval, u, v, normal_aligned.then_some(leaf.axes[2]));
                 leaves.push(leaf);
             }
         }
         let nodes = build_bvh(&mut leaves);
         const G: usize = NurbsSurface::SAMPLE_GRID;
         let mut samples = Vec::with_capacity(leaves.len() * G * G);
+        let mut sample_tangents = Vec::with_capacity(leaves.len() * G * G);
         for l in leaves.iter_mut() {
             let first = samples.len();
             for a in 0..G {
@@ -621,8 +704,10 @@ impl NurbsCache {
                         l.u[0] + (l.u[1] - l.u[0]) * a as f64 / (G - 1) as f64,
                         l.v[0] + (l.v[1] - l.v[0]) * b as f64 / (G - 1) as f64,
                     ];
-                    let s = eval.eval(uv[0], uv[1]).point;
+                    let d = eval.eval(uv[0], uv[1]);
+                    let s = d.point;
                     samples.push(Sample { p: [s.x, s.y, s.z], uv });
+                    sample_tangents.push([[d.du.x, d.du.y, d.du.z], [d.dv.x, d.dv.y, d.dv.z]]);
                 }
             }
             let at = |a: usize, b: usize| Vector3::from(samples[first + a * G + b].p);
@@ -635,7 +720,58 @@ impl NurbsCache {
             }
             l.sample_slack = slack;
         }
-        Ok(NurbsCache { eval, size, leaves, samples, nodes })
+        Ok(NurbsCache { eval, size, leaves, sub_boxes, samples, sample_tangents, nodes })
+    }
+}
+
+impl NurbsCache {
+    /// Whether leaf `li` may hold a point at squared distance below `thr2` from `p`:
+    /// some sub-patch box is nearer than that (a sharper test than the leaf's box).
+    #[inline]
+    pub(crate) fn leaf_may_beat(&self, li: usize, p: &[f64; 3], thr2: f64) -> bool {
+        let first = self.leaves[li].sub_first as usize;
+        self.sub_boxes[first..first + LEAF_SUB * LEAF_SUB].iter().any(|b| b.lower_bound2(p) < thr2)
+    }
+
+    /// The nearest of leaf `li`'s seed samples to `pa`: squared distance and the
+    /// sample's global index.
+    #[inline]
+    pub(crate) fn nearest_sample(&self, li: usize, pa: &[f64; 3]) -> (f64, usize) {
+        const G2: usize = NurbsSurface::SAMPLE_GRID * NurbsSurface::SAMPLE_GRID;
+        let smp = &self.samples[G2 * li..G2 * (li + 1)];
+        // Distances first (vectorisable), then the least.
+        let mut d2 = [0.0f64; G2];
+        for (d, x) in d2.iter_mut().zip(smp) {
+            let e = [x.p[0] - pa[0], x.p[1] - pa[1], x.p[2] - pa[2]];
+            *d = e[0] * e[0] + e[1] * e[1] + e[2] * e[2];
+        }
+        let (mut sd2, mut k) = (d2[0], 0);
+        for (i, &d) in d2.iter().enumerate().skip(1) {
+            if d < sd2 {
+                sd2 = d;
+                k = i;
+            }
+        }
+        (sd2, G2 * li + k)
+    }
+
+    /// A Newton seed from sample `k` for `pa`: the sample's parameters moved by the
+    /// Gauss–Newton step in its tangent plane (free: S_u, S_v are stored), kept inside
+    /// the rectangle `within` so that a far query point cannot throw it into another basin.
+    #[inline]
+    pub(crate) fn tangent_seed(&self, k: usize, pa: &[f64; 3], within: [[f64; 2]; 2]) -> [f64; 2] {
+        let (x, [tu, tv]) = (&self.samples[k], &self.sample_tangents[k]);
+        let r = [pa[0] - x.p[0], pa[1] - x.p[1], pa[2] - x.p[2]];
+        let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        let (a, b, c) = (dot(tu, tu), dot(tu, tv), dot(tv, tv));
+        let (gu, gv) = (dot(tu, &r), dot(tv, &r));
+        let det = a * c - b * b;
+        if det.is_nan() || det <= 1e-12 * a * c {
+            return x.uv;
+        }
+        let du = (gu * c - gv * b) / det;
+        let dv = (gv * a - gu * b) / det;
+        [(x.uv[0] + du).clamp(within[0][0], within[0][1]), (x.uv[1] + dv).clamp(within[1][0], within[1][1])]
     }
 }
 
@@ -748,6 +884,50 @@ fn splits(bp: &[f64], p: usize, net: &Net, along_u: bool) -> Vec<f64> {
     out
 }
 
+/// De Casteljau at t = ½ of a homogeneous Bézier curve: the two halves' control points.
+fn halve(c: &[[f64; 4]]) -> (Vec<[f64; 4]>, Vec<[f64; 4]>) {
+    let mut level = c.to_vec();
+    let (mut left, mut right) = (vec![level[0]], vec![level[level.len() - 1]]);
+    while level.len() > 1 {
+        level = level.windows(2).map(|w| std::array::from_fn(|k| 0.5 * (w[0][k] + w[1][k]))).collect();
+        left.push(level[0]);
+        right.push(level[level.len() - 1]);
+    }
+    right.reverse();
+    (left, right)
+}
+
+/// Splits a Bézier net over `u × v` into [`LEAF_SUB`]² sub-nets (row-major in u, v),
+/// exactly (halving in homogeneous coordinates is exact for rational patches too).
+fn subdivide(net: Net, u: [f64; 2], v: [f64; 2]) -> Vec<([f64; 2], [f64; 2], Net)> {
+    // Halve along the first index, `LEAF_SUB` pieces.
+    fn split_u(net: Net, u: [f64; 2]) -> Vec<([f64; 2], Net)> {
+        let mut pieces = vec![(u, net)];
+        while pieces.len() < LEAF_SUB {
+            pieces = pieces
+                .into_iter()
+                .flat_map(|(u, net)| {
+                    let cols: Vec<(Vec<[f64; 4]>, Vec<[f64; 4]>)> =
+                        (0..net[0].len()).map(|j| halve(&net.iter().map(|row| row[j]).collect::<Vec<_>>())).collect();
+                    let rows = net.len();
+                    let l: Net = (0..rows).map(|i| cols.iter().map(|c| c.0[i]).collect()).collect();
+                    let r: Net = (0..rows).map(|i| cols.iter().map(|c| c.1[i]).collect()).collect();
+                    let m = 0.5 * (u[0] + u[1]);
+                    [([u[0], m], l), ([m, u[1]], r)]
+                })
+                .collect();
+        }
+        pieces
+    }
+    let mut out = Vec::with_capacity(LEAF_SUB * LEAF_SUB);
+    for (uu, n) in split_u(net, u) {
+        for (vv, t) in split_u(transpose(n), v) {
+            out.push((uu, vv, transpose(t)));
+        }
+    }
+    out
+}
+
 fn make_leaf(u: [f64; 2], v: [f64; 2], pts: &[[f64; 3]], d: &SurfaceDerivs) -> Leaf {
     let (mut alo, mut ahi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
     for c in pts {
@@ -789,38 +969,49 @@ fn make_leaf(u: [f64; 2], v: [f64; 2], pts: &[[f64; 3]], d: &SurfaceDerivs) -> L
         lo[k] -= pad;
         hi[k] += pad;
     }
-    Leaf { u, v, origin, axes, lo, hi, aabb_lo: alo, aabb_hi: ahi, convex_radius: f64::INFINITY, sample_slack: 0.0 }
+    Leaf { u, v, origin, axes, lo, hi, aabb_lo: alo, aabb_hi: ahi, convex_radius_pos: 0.0, convex_radius_neg: 0.0, normal_spread_tan: f64::INFINITY, sample_slack: 0.0, sub_first: 0 }
 }
 
-fn convex_radius(eval: &Evaluator, u: [f64; 2], v: [f64; 2]) -> f64 {
-    let mut r = f64::INFINITY;
-    for a in 0..5 {
-        for b in 0..5 {
-            let d = eval.eval(u[0] + (u[1] - u[0]) * a as f64 / 4.0, v[0] + (v[1] - v[0]) * b as f64 / 4.0);
-            let (g11, g12, g22) = (d.du.norm_squared(), d.du.dot(&d.dv), d.dv.norm_squared());
-            // ‖r‖ at which G − ‖r‖·M stops being positive definite, M = [|S_uu| |S_uv|;
-            // |S_uv| |S_vv|] (|r·S_ij| ≤ ‖r‖·|S_ij|): the least root t of
-            // det(G − t·M) = 0, a quadratic a·t² − b·t + c.
-            let (m11, m12, m22) = (d.duu.norm(), d.duv.norm(), d.dvv.norm());
-            let qa = m11 * m22 - m12 * m12;
-            let qb = g11 * m22 + g22 * m11 - 2.0 * g12 * m12;
-            let qc = g11 * g22 - g12 * g12;
-            let t = if qc <= 0.0 {
-                0.0
-            } else if qa.abs() <= 1e-14 * qb.abs() {
-                if qb > 0.0 { qc / qb } else { f64::INFINITY }
-            } else {
-                let disc = (qb * qb - 4.0 * qa * qc).max(0.0).sqrt();
-                // Least positive root, in the cancellation-free form.
-                let roots = [2.0 * qc / (qb + disc), 2.0 * qc / (qb - disc)];
-                roots.into_iter().filter(|x| *x > 0.0 && x.is_finite()).fold(f64::INFINITY, f64::min)
+/// (convex_radius_pos, convex_radius_neg, normal_spread_tan) of a leaf, see [`Leaf`];
+/// `axis` is the box's normal axis when it is the centre normal.
+fn convexity(eval: &Evaluator, u: [f64; 2], v: [f64; 2], axis: Option<[f64; 3]>) -> (f64, f64, f64) {
+    const K: usize = 5;
+    let (mut kpos, mut kneg): (f64, f64) = (0.0, 0.0);
+    let mut normals = [[None::<Vector3>; K]; K];
+    for a in 0..K {
+        for b in 0..K {
+            let d = eval.eval(u[0] + (u[1] - u[0]) * a as f64 / (K - 1) as f64, v[0] + (v[1] - v[0]) * b as f64 / (K - 1) as f64);
+            let (e, f, g) = (d.du.norm_squared(), d.du.dot(&d.dv), d.dv.norm_squared());
+            let det = e * g - f * f;
+            let n = d.normal();
+            let Some(n) = n.filter(|_| det > 1e-24 * e * g && det.is_finite()) else {
+                // Singular point: no convexity certificate.
+                return (0.0, 0.0, f64::INFINITY);
             };
-            // Also bounded by where m11 or m22 alone breaks the diagonal.
-            let diag = (if m11 > 0.0 { g11 / m11 } else { f64::INFINITY }).min(if m22 > 0.0 { g22 / m22 } else { f64::INFINITY });
-            r = r.min(t.min(diag));
+            normals[a][b] = Some(n);
+            // Principal curvatures κ₁ ≥ κ₂ from the mean and Gaussian curvature.
+            let (l, m, nn) = (n.dot(&d.duu), n.dot(&d.duv), n.dot(&d.dvv));
+            let h = (e * nn - 2.0 * f * m + g * l) / (2.0 * det);
+            let k = (l * nn - m * m) / det;
+            let disc = (h * h - k).max(0.0).sqrt();
+            kpos = kpos.max(h + disc);
+            kneg = kneg.max(-(h - disc));
         }
     }
-    0.5 * r
+    let radius = |k: f64| if k > 0.0 { 0.5 / k } else { f64::INFINITY };
+    let spread = axis.map_or(f64::INFINITY, |ax| {
+        let ax = Vector3::from(ax);
+        let mut beta: f64 = 0.0;
+        for row in &normals {
+            for n in row.iter().flatten() {
+                beta = beta.max(n.angle(&ax));
+            }
+        }
+        // 1.5 × covers the variation between grid points (the leaf turns < 20°).
+        let beta = 1.5 * beta;
+        if beta < 80f64.to_radians() { beta.tan() } else { f64::INFINITY }
+    });
+    (radius(kpos), radius(kneg), spread)
 }
 
 /// Median-split bounding-volume hierarchy; reorders `leaves` into tree order.
@@ -902,42 +1093,38 @@ impl Evaluator {
         let ([mu, hu], [mv, hv]) = (pf.su[iu], pf.sv[iv]);
         let (s, t) = ((u - mu) * hu, (v - mv) * hv);
         let c = &pf.coef[16 * (iu * pf.sv.len() + iv)..][..16];
-        let n = if self.rational { 4 } else { 3 };
-        // Rows in t: R_a(t), R_a'(t), R_a''(t) by Horner.
+        // Horner on all four homogeneous components at once (innermost, fixed trip
+        // count: vectorises; w is cheap). Rows in t first: R_a, R_a', R_a''.
+        type V4 = [f64; 4];
+        #[inline(always)]
+        fn fma(acc: &mut V4, x: f64, add: &V4, m: f64) {
+            for k in 0..4 {
+                acc[k] = acc[k] * x + m * add[k];
+            }
+        }
         let mut r = [[[0.0f64; 4]; 3]; NU];
         for a in 0..NU {
-            for k in 0..n {
-                let (mut f0, mut f1, mut f2) = (0.0, 0.0, 0.0);
-                for b in (0..NV).rev() {
-                    f2 = f2 * t + 2.0 * f1;
-                    f1 = f1 * t + f0;
-                    f0 = f0 * t + c[a * 4 + b][k];
-                }
-                r[a][0][k] = f0;
-                r[a][1][k] = f1;
-                r[a][2][k] = f2;
+            let (mut f0, mut f1, mut f2) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+            for b in (0..NV).rev() {
+                fma(&mut f2, t, &f1, 2.0);
+                fma(&mut f1, t, &f0, 1.0);
+                fma(&mut f0, t, &c[a * 4 + b], 1.0);
             }
+            r[a] = [f0, f1, f2];
         }
-        // Then in s: a[0] = A, a[1] = A_s, a[2] = A_t, a[3] = A_ss, a[4] = A_st, a[5] = A_tt.
-        let mut h = [[0.0f64; 4]; 6];
-        for k in 0..n {
-            let (mut f0, mut f1, mut f2) = (0.0, 0.0, 0.0);
-            let (mut g0, mut g1, mut e0) = (0.0, 0.0, 0.0);
-            for a in (0..NU).rev() {
-                f2 = f2 * s + 2.0 * f1;
-                f1 = f1 * s + f0;
-                f0 = f0 * s + r[a][0][k];
-                g1 = g1 * s + g0;
-                g0 = g0 * s + r[a][1][k];
-                e0 = e0 * s + r[a][2][k];
-            }
-            h[0][k] = f0;
-            h[1][k] = f1 * hu;
-            h[2][k] = g0 * hv;
-            h[3][k] = f2 * hu * hu;
-            h[4][k] = g1 * hu * hv;
-            h[5][k] = e0 * hv * hv;
+        // Then in s: h = A, A_s, A_t, A_ss, A_st, A_tt (scaled to u, v below).
+        let (mut f0, mut f1, mut f2) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+        let (mut g0, mut g1, mut e0) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+        for a in (0..NU).rev() {
+            fma(&mut f2, s, &f1, 2.0);
+            fma(&mut f1, s, &f0, 1.0);
+            fma(&mut f0, s, &r[a][0], 1.0);
+            fma(&mut g1, s, &g0, 1.0);
+            fma(&mut g0, s, &r[a][1], 1.0);
+            fma(&mut e0, s, &r[a][2], 1.0);
         }
+        let sc = |x: V4, m: f64| -> V4 { std::array::from_fn(|k| x[k] * m) };
+        let h = [f0, sc(f1, hu), sc(g0, hv), sc(f2, hu * hu), sc(g1, hu * hv), sc(e0, hv * hv)];
         let vec = |x: &[f64; 4]| Vector3::new(x[0], x[1], x[2]);
         if !self.rational {
             return SurfaceDerivs {

@@ -1,0 +1,262 @@
+//! `mesometry extract`: the paper's RESView half — a stack of block-face sections to a
+//! surface point cloud in µm: preprocessing, seeded threshold segmentation, object
+//! isolation, binary-edge or sub-voxel surface, interior voids.
+use crate::error::CliError;
+use crate::output::{print_json, Context};
+use clap::Args;
+use mesometry_core::volume::assemble::{AssembleOptions, AssembleReport, Averaging, SectionAssembler};
+use mesometry_core::volume::bad_pixels::{repair_section, BadPixel, BadPixelDetector, BadPixelOptions};
+use mesometry_core::volume::edge::{binary_edge, EdgeOptions};
+use mesometry_core::volume::segment::{segment, threshold_mask, Seed, SegmentOptions};
+use mesometry_core::volume::subvoxel::{subvoxel_surface, SubvoxelOptions};
+use mesometry_core::volume::voids::find_voids;
+use mesometry_core::volume::{Mask, Voxel};
+use mesometry_core::PointCloud;
+use mesometry_formats::volume::StackReader;
+use mesometry_formats::{write_cloud, CloudFormat, CloudWriteOptions};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Arguments of `mesometry extract`.
+#[derive(Debug, Args)]
+#[command(after_help = "Examples (the paper's gear: threshold 150, edge 203, 1.77 µm pixels, 0.55 µm sections):\n  \
+    mesometry extract --stack gear-stack --pixel 1.77 --slice 0.55 --threshold 150 --edge 203 --out gear.ply\n  \
+    mesometry extract --stack gear-stack --pixel 1.77 --slice 0.55 --threshold 150 --subvoxel --out gear.ply --voids voids.json --json")]
+pub struct ExtractArgs {
+    /// The section stack: a folder of TIFF/PNG sections, a multi-page TIFF, or NRRD.
+    #[arg(long)]
+    pub stack: PathBuf,
+    /// In-plane pixel size (µm); taken from the stack's header when omitted.
+    #[arg(long)]
+    pub pixel: Option<f64>,
+    /// Section thickness (µm); from the header when omitted, else equal to the pixel size.
+    #[arg(long)]
+    pub slice: Option<f64>,
+    /// Segmentation threshold (gray level, the sections' scale): voxels ≥ it and connected
+    /// (6-connectivity) to the seed are the part.
+    #[arg(long)]
+    pub threshold: u16,
+    /// Edge threshold (the paper's 203): the surface voxels are part voxels ≥ EDGE with a
+    /// face on a voxel below it. In sub-voxel mode it only chooses those voxels; each point
+    /// is placed where the local gray profile between part and background puts the edge.
+    #[arg(long)]
+    pub edge: Option<u16>,
+    /// Sub-voxel mode: place points on this fixed iso-level instead of the local
+    /// partial-volume edge.
+    #[arg(long, value_name = "LEVEL", requires = "subvoxel")]
+    pub iso: Option<f64>,
+    /// Seed voxel i,j,k (column, row, raw section number); default: the largest bright component.
+    #[arg(long, value_name = "I,J,K")]
+    pub seed: Option<String>,
+    /// Sub-voxel surface points from the gray levels, with normals (default: the paper's
+    /// binary edge at voxel centres).
+    #[arg(long)]
+    pub subvoxel: bool,
+    /// Output point cloud (.ply or .xyz).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the interior voids (volume, diameter, centroid, depth) as JSON.
+    #[arg(long)]
+    pub voids: Option<PathBuf>,
+    /// Sections averaged into one voxel layer: `cubic` (round(pixel/slice), cubic voxels),
+    /// `none`, or a number.
+    #[arg(long, default_value = "cubic")]
+    pub average: String,
+    /// Do not look for and undo section shifts.
+    #[arg(long)]
+    pub no_shift_correction: bool,
+    /// Do not look for and repair stuck pixels.
+    #[arg(long)]
+    pub no_bad_pixels: bool,
+    /// Keep components not connected to the seed (suspended particles).
+    #[arg(long)]
+    pub keep_particles: bool,
+    /// Print the summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `mesometry extract`.
+pub fn run(args: &ExtractArgs, ctx: &Context) -> Result<(), CliError> {
+    let start = Instant::now();
+    CloudFormat::from_path(&args.out)?;
+    let averaging = match args.average.as_str() {
+        "cubic" => Averaging::Cubic,
+        "none" | "1" => Averaging::None,
+        n => match n.parse::<usize>() {
+            Ok(n) if n >= 1 => Averaging::Fixed(n),
+            _ => return Err(CliError::Usage(format!("--average {n}: expected cubic, none or a positive number"))),
+        },
+    };
+    let seed = args.seed.as_deref().map(parse_seed).transpose()?;
+    let mut reader = StackReader::open(&args.stack)?;
+    let info = reader.info().clone();
+    let pixel = args.pixel.or(info.pixel_um).ok_or_else(|| {
+        CliError::Usage(format!("{}: the stack has no pixel size; give --pixel UM", args.stack.display()))
+    })?;
+    let slice = args.slice.or(info.slice_um).unwrap_or(pixel);
+    for (name, v) in [("--pixel", pixel), ("--slice", slice)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(CliError::Usage(format!("{name} {v}: must be a positive number of µm")));
+        }
+    }
+    let opts = AssembleOptions {
+        pixel_um: pixel,
+        slice_um: slice,
+        averaging,
+        correct_shifts: !args.no_shift_correction,
+        ..Default::default()
+    };
+    let summary = if info.bit_depth <= 8 {
+        pipeline::<u8>(args, ctx, &mut reader, &opts, seed)?
+    } else {
+        pipeline::<u16>(args, ctx, &mut reader, &opts, seed)?
+    };
+    let mut summary = summary;
+    summary["seconds"] = start.elapsed().as_secs_f64().into();
+    summary["stack"] = args.stack.display().to_string().into();
+    if args.json {
+        print_json(&summary);
+    } else {
+        eprintln!(
+            "{}: {} points ({} surface), {} part voxels, {} particles removed, {} voids → {} ({:.2} s)",
+            args.stack.display(),
+            summary["points"],
+            if args.subvoxel { "sub-voxel" } else { "binary edge" },
+            summary["segmented_voxels"],
+            summary["removed_components"].as_array().map_or(0, |a| a.len()),
+            summary["voids"].as_array().map_or(0, |a| a.len()),
+            args.out.display(),
+            start.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+fn parse_seed(s: &str) -> Result<[usize; 3], CliError> {
+    let v: Vec<Option<usize>> = s.split(',').map(|t| t.trim().parse().ok()).collect();
+    match v.as_slice() {
+        [Some(i), Some(j), Some(k)] => Ok([*i, *j, *k]),
+        _ => Err(CliError::Usage(format!("--seed {s}: expected three voxel indices I,J,K"))),
+    }
+}
+
+fn pipeline<T: Voxel>(
+    args: &ExtractArgs,
+    ctx: &Context,
+    reader: &mut StackReader,
+    opts: &AssembleOptions,
+    seed: Option<[usize; 3]>,
+) -> Result<serde_json::Value, CliError> {
+    let info = reader.info().clone();
+    let [nx, ny] = info.dims;
+    let mut asm = SectionAssembler::<T>::try_new(nx, ny, info.sections, opts)
+        .map_err(|e| CliError::Usage(format!("{}: {e}", args.stack.display())))?;
+    let mut buf = vec![0u16; nx * ny];
+    // Pass 1: stuck pixels are found from their statistics over the raw sections, before
+    // shift correction would move them and averaging would blend them.
+    let bad: Vec<BadPixel> = if args.no_bad_pixels {
+        Vec::new()
+    } else {
+        let bar = ctx.progress(info.sections as u64, "screening for stuck pixels");
+        let mut det = BadPixelDetector::new(nx, ny, T::FULL_SCALE, &BadPixelOptions::default());
+        for k in 0..info.sections {
+            reader.read_section(k, &mut buf)?;
+            det.push(&buf);
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        det.finish()
+    };
+    // Pass 2: repair, correct shifts, average.
+    let bar = ctx.progress(info.sections as u64, "reading sections");
+    for k in 0..info.sections {
+        reader.read_section(k, &mut buf)?;
+        repair_section(&mut buf, nx, ny, &bad);
+        asm.push(&buf).map_err(|e| CliError::Usage(format!("{}: {e}", reader.section_path(k).display())))?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let (volume, report): (_, AssembleReport) =
+        asm.finish().map_err(|e| CliError::Usage(format!("{}: {e}", args.stack.display())))?;
+    let full_scale = T::FULL_SCALE;
+    for (name, v) in [("--threshold", Some(args.threshold)), ("--edge", args.edge)] {
+        if let Some(v) = v {
+            if v == 0 || v > full_scale {
+                return Err(CliError::Usage(format!(
+                    "{name} {v}: must be within 1..={full_scale} for {}-bit sections",
+                    info.bit_depth
+                )));
+            }
+        }
+    }
+    let spinner = ctx.spinner("segmenting");
+    let seed = match seed {
+        // The seed's k counts raw sections; the volume's layers average several.
+        Some([i, j, k]) => Seed::Voxel([i, j, k / report.sections_per_voxel.max(1)]),
+        None => Seed::Auto,
+    };
+    let seg = segment(&volume, &SegmentOptions { threshold: args.threshold, seed, isolate: !args.keep_particles })
+        .map_err(|e| CliError::Usage(format!("{}: {e}", args.stack.display())))?;
+    spinner.set_message("extracting the surface");
+    // The surface is that of the part above the edge threshold (the paper's edge rule);
+    // in sub-voxel mode each point is then placed from the local gray levels, so the
+    // edge threshold chooses voxels, not positions.
+    let surface_mask = match args.edge {
+        Some(e) if e > args.threshold => and_mask(&seg.mask, &threshold_mask(&volume, e)),
+        _ => seg.mask.clone(),
+    };
+    let cloud: PointCloud = if args.subvoxel {
+        let sv = SubvoxelOptions { edge_level: args.iso, ..Default::default() };
+        subvoxel_surface(&volume, &surface_mask, &sv).0
+    } else {
+        binary_edge(&surface_mask, &EdgeOptions::default())
+    };
+    spinner.set_message("finding interior voids");
+    let voids = find_voids(&seg.mask);
+    spinner.finish_and_clear();
+    if cloud.is_empty() {
+        return Err(CliError::Usage(format!(
+            "{}: no surface points at threshold {} — is the threshold within the part's gray range?",
+            args.stack.display(),
+            args.threshold
+        )));
+    }
+    write_cloud(&args.out, &cloud, &CloudWriteOptions::default())?;
+    let voids_json = serde_json::to_value(&voids).map_err(|e| CliError::Internal(e.to_string()))?;
+    if let Some(p) = &args.voids {
+        let text = serde_json::to_string_pretty(&voids_json).map_err(|e| CliError::Internal(e.to_string()))?;
+        mesometry_formats::atomic::write_atomically(p, |w| {
+            std::io::Write::write_all(w, text.as_bytes()).map_err(|e| mesometry_formats::FormatError::io(p, e))
+        })?;
+    }
+    Ok(serde_json::json!({
+        "points": cloud.len(),
+        "voxel_size": volume.voxel_size,
+        "dims": volume.dims,
+        "segmented_voxels": seg.segmented_voxels,
+        "seed": seg.seed,
+        "threshold": seg.threshold,
+        "removed_components": seg.removed,
+        "voids": voids_json["voids"],
+        "porosity": voids_json["porosity"],
+        "preprocess": {
+            "sections_in": report.sections_in,
+            "sections_per_voxel": report.sections_per_voxel,
+            "sections_dropped": report.sections_dropped,
+            "shifts": report.shifts,
+            "bad_pixels": bad,
+        },
+        "surface": if args.subvoxel { "subvoxel" } else { "binary_edge" },
+        "out": args.out.display().to_string(),
+    }))
+}
+
+/// Voxel-wise AND of two masks on the same grid.
+fn and_mask(a: &Mask, b: &Mask) -> Mask {
+    let mut m = a.clone();
+    for (w, o) in m.bits.iter_mut().zip(&b.bits) {
+        *w &= *o;
+    }
+    m
+}
