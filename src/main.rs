@@ -6,6 +6,7 @@
 mod cmd;
 mod error;
 mod output;
+mod report;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -24,6 +25,10 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The whole pipeline on the paper's gear as built: simulate its DVI scan, extract the
+    /// surface, register onto the nominal gear from an unknown pose, and show the measured
+    /// deviations beside the injected truth; writes the report.
+    Demo(cmd::demo::DemoArgs),
     /// Build a built-in CAD model (the paper's LIGA gear, the calibration ball, a helical
     /// microspring) and write it as model JSON, or sample its surface into a point cloud.
     Model(cmd::model::ModelArgs),
@@ -38,16 +43,25 @@ enum Command {
     /// correction, averaging to cubic voxels, seeded threshold segmentation, particle
     /// removal, binary-edge or sub-voxel surface, interior voids.
     Extract(cmd::extract::ExtractArgs),
+    /// Align a point cloud to a model's exact surfaces (coarse from any pose, then least
+    /// squares on the point-to-surface distance) and print the transform.
+    Register(cmd::register::RegisterArgs),
+    /// Register a scan (cloud or stack) onto the nominal model, map the deviations and
+    /// write the report (JSON, HTML, error maps, deviations.ply, features.csv).
+    Compare(cmd::compare::CompareArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let ctx = output::Context { quiet: cli.quiet };
     let result = match cli.command {
+        Command::Demo(args) => cmd::demo::run(&args, &ctx),
         Command::Model(args) => cmd::model::run(&args, &ctx),
         Command::Info(args) => cmd::info::run(&args, &ctx),
         Command::Simulate(args) => cmd::simulate::run(&args, &ctx),
         Command::Extract(args) => cmd::extract::run(&args, &ctx),
+        Command::Register(args) => cmd::register::run(&args, &ctx),
+        Command::Compare(args) => cmd::compare::run(&args, &ctx),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

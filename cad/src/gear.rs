@@ -146,7 +146,10 @@ impl Default for GearParams {
             web_ring_radius: 275.0,
             web_arms: 5,
             web_arm_width: 40.0,
-            web_arm_phase_deg: 90.0,
+            // Not a multiple of 18°: the arms then share no mirror axis with the keyway
+            // flats (axes at multiples of 90°), so the nominal profile is chiral and a scan
+            // in any orientation — even upside down — has exactly one best pose.
+            web_arm_phase_deg: 100.0,
             window_fillet_radius: 10.0,
             outer_hub_radius: 150.0,
             bore_radius: 100.0,

@@ -109,7 +109,7 @@ fn run(name: &str, s: &NurbsSurface, pts: &[Point3]) {
     let threads = rayon::current_num_threads() as f64;
     let fmt = |x: Option<f64>| x.map_or("?".to_string(), |x| format!("{x:.2}"));
     println!(
-        "  {name:<26} {:>6.2} M points/s wall  ({:.3} s, best of 5) | {:>5.2} M points/s per {threads} CPU-s ({:.3} CPU-s) | iterations {:.2}, local solves {:.2}, finite {}/{} | load {} → {}",
+        "  {name:<26} {:>5.2} M points/s ({:.3} s wall, best of 5) | CPU-time basis {:>5.2} M points/s ({:.3} CPU-s / {threads} threads) | iterations {:.2}, local solves {:.2}, finite {}/{} | load {} → {}",
         n / best / 1e6,
         best,
         if best_cpu.is_finite() { n / (best_cpu / threads) / 1e6 } else { f64::NAN },

@@ -22,4 +22,16 @@ pub enum CoreError {
     /// An iterative method did not reach its tolerance.
     #[error("no convergence: {0}")]
     NoConvergence(String),
+    /// Input a computation cannot use: an empty point set, too few usable points, options
+    /// out of range.
+    #[error("invalid input: {0}")]
+    InvalidInput(String),
+    /// A least-squares problem leaves degrees of freedom undetermined by the data — a
+    /// registration onto a single plane cannot fix the in-plane translations and the
+    /// rotation about the normal. `dofs` names them (`rx`, `ry`, `rz`, `tx`, `ty`, `tz`).
+    #[error("degrees of freedom not constrained by the data: {}", dofs.join(", "))]
+    Unconstrained {
+        /// The undetermined degrees of freedom.
+        dofs: Vec<String>,
+    },
 }

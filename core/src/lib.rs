@@ -11,12 +11,15 @@
 #![warn(missing_docs)]
 
 pub mod cloud;
+pub mod deviation;
 pub mod error;
 pub mod face;
+pub mod index;
 pub mod mesh;
 pub mod model;
 pub mod placement;
 pub mod query;
+pub mod register;
 pub mod mesh_query;
 pub mod sample;
 pub mod shape;

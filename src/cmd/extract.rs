@@ -11,10 +11,11 @@ use mesometry_core::volume::segment::{segment, threshold_mask, Seed, SegmentOpti
 use mesometry_core::volume::subvoxel::{subvoxel_surface, SubvoxelOptions};
 use mesometry_core::volume::voids::find_voids;
 use mesometry_core::volume::{Mask, Voxel};
-use mesometry_core::PointCloud;
+use mesometry_core::{CoreError, PointCloud};
 use mesometry_formats::volume::StackReader;
-use mesometry_formats::{write_cloud, CloudFormat, CloudWriteOptions};
+use mesometry_formats::{write_cloud, CloudFormat, CloudWriteOptions, FormatError};
 use std::path::PathBuf;
+use std::sync::mpsc;
 use std::time::Instant;
 
 /// Arguments of `mesometry extract`.
@@ -79,6 +80,28 @@ pub struct ExtractArgs {
 /// Runs `mesometry extract`.
 pub fn run(args: &ExtractArgs, ctx: &Context) -> Result<(), CliError> {
     let start = Instant::now();
+    let summary = extract(args, ctx)?;
+    if args.json {
+        print_json(&summary);
+    } else {
+        eprintln!(
+            "{}: {} points ({} surface), {} part voxels, {} particles removed, {} voids → {} ({:.2} s)",
+            args.stack.display(),
+            summary["points"],
+            if args.subvoxel { "sub-voxel" } else { "binary edge" },
+            summary["segmented_voxels"],
+            summary["removed_components"].as_array().map_or(0, |a| a.len()),
+            summary["voids"].as_array().map_or(0, |a| a.len()),
+            args.out.display(),
+            start.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+/// Runs the extraction and writes its files; returns the summary `--json` prints.
+pub fn extract(args: &ExtractArgs, ctx: &Context) -> Result<serde_json::Value, CliError> {
+    let start = Instant::now();
     CloudFormat::from_path(&args.out)?;
     let averaging = match args.average.as_str() {
         "cubic" => Averaging::Cubic,
@@ -115,22 +138,7 @@ pub fn run(args: &ExtractArgs, ctx: &Context) -> Result<(), CliError> {
     let mut summary = summary;
     summary["seconds"] = start.elapsed().as_secs_f64().into();
     summary["stack"] = args.stack.display().to_string().into();
-    if args.json {
-        print_json(&summary);
-    } else {
-        eprintln!(
-            "{}: {} points ({} surface), {} part voxels, {} particles removed, {} voids → {} ({:.2} s)",
-            args.stack.display(),
-            summary["points"],
-            if args.subvoxel { "sub-voxel" } else { "binary edge" },
-            summary["segmented_voxels"],
-            summary["removed_components"].as_array().map_or(0, |a| a.len()),
-            summary["voids"].as_array().map_or(0, |a| a.len()),
-            args.out.display(),
-            start.elapsed().as_secs_f64()
-        );
-    }
-    Ok(())
+    Ok(summary)
 }
 
 fn parse_seed(s: &str) -> Result<[usize; 3], CliError> {
@@ -150,35 +158,54 @@ fn pipeline<T: Voxel>(
 ) -> Result<serde_json::Value, CliError> {
     let info = reader.info().clone();
     let [nx, ny] = info.dims;
-    let mut asm = SectionAssembler::<T>::try_new(nx, ny, info.sections, opts)
-        .map_err(|e| CliError::Usage(format!("{}: {e}", args.stack.display())))?;
-    let mut buf = vec![0u16; nx * ny];
-    // Pass 1: stuck pixels are found from their statistics over the raw sections, before
-    // shift correction would move them and averaging would blend them.
-    let bad: Vec<BadPixel> = if args.no_bad_pixels {
-        Vec::new()
-    } else {
-        let bar = ctx.progress(info.sections as u64, "screening for stuck pixels");
-        let mut det = BadPixelDetector::new(nx, ny, T::FULL_SCALE, &BadPixelOptions::default());
-        for k in 0..info.sections {
-            reader.read_section(k, &mut buf)?;
-            det.push(&buf);
-            bar.inc(1);
-        }
-        bar.finish_and_clear();
-        det.finish()
+    let mut times = StepTimes::default();
+    let new_assembler = || {
+        SectionAssembler::<T>::try_new(nx, ny, info.sections, opts)
+            .map_err(|e| CliError::Usage(format!("{}: {e}", args.stack.display())))
     };
-    // Pass 2: repair, correct shifts, average.
+    let mut asm = new_assembler()?;
+    // One pass over the stack: stuck pixels are screened on the raw sections (before shift
+    // correction would move them and averaging would blend them) while the same sections
+    // are assembled. Repair can only start once every section has been screened, so the
+    // assembly is speculative: it stands when no stuck pixel is found (the usual case),
+    // and is redone from repaired sections in a second pass when one is — identical to
+    // screening first and assembling second, at the cost of one read in the usual case.
+    let mut det = (!args.no_bad_pixels).then(|| BadPixelDetector::new(nx, ny, T::FULL_SCALE, &BadPixelOptions::default()));
     let bar = ctx.progress(info.sections as u64, "reading sections");
-    for k in 0..info.sections {
-        reader.read_section(k, &mut buf)?;
-        repair_section(&mut buf, nx, ny, &bad);
-        asm.push(&buf).map_err(|e| CliError::Usage(format!("{}: {e}", reader.section_path(k).display())))?;
+    stream_sections(reader, &mut times, |buf, times| {
+        if let Some(d) = &mut det {
+            let t = Instant::now();
+            d.push(buf);
+            times.screen += t.elapsed().as_secs_f64();
+        }
+        let t = Instant::now();
+        asm.push(buf)?;
+        times.assemble += t.elapsed().as_secs_f64();
         bar.inc(1);
-    }
+        Ok(())
+    })?;
     bar.finish_and_clear();
+    let t = Instant::now();
+    let bad: Vec<BadPixel> = det.map(|d| d.finish()).unwrap_or_default();
+    times.screen += t.elapsed().as_secs_f64();
+    if !bad.is_empty() {
+        drop(asm);
+        asm = new_assembler()?;
+        let bar = ctx.progress(info.sections as u64, "repairing stuck pixels");
+        stream_sections(reader, &mut times, |buf, times| {
+            let t = Instant::now();
+            repair_section(buf, nx, ny, &bad);
+            asm.push(buf)?;
+            times.assemble += t.elapsed().as_secs_f64();
+            bar.inc(1);
+            Ok(())
+        })?;
+        bar.finish_and_clear();
+    }
+    let t = Instant::now();
     let (volume, report): (_, AssembleReport) =
         asm.finish().map_err(|e| CliError::Usage(format!("{}: {e}", args.stack.display())))?;
+    times.assemble += t.elapsed().as_secs_f64();
     let full_scale = T::FULL_SCALE;
     for (name, v) in [("--threshold", Some(args.threshold)), ("--edge", args.edge)] {
         if let Some(v) = v {
@@ -191,6 +218,7 @@ fn pipeline<T: Voxel>(
         }
     }
     let spinner = ctx.spinner("segmenting");
+    let t = Instant::now();
     let seed = match seed {
         // The seed's k counts raw sections; the volume's layers average several.
         Some([i, j, k]) => Seed::Voxel([i, j, k / report.sections_per_voxel.max(1)]),
@@ -198,7 +226,9 @@ fn pipeline<T: Voxel>(
     };
     let seg = segment(&volume, &SegmentOptions { threshold: args.threshold, seed, isolate: !args.keep_particles })
         .map_err(|e| CliError::Usage(format!("{}: {e}", args.stack.display())))?;
+    times.segment = t.elapsed().as_secs_f64();
     spinner.set_message("extracting the surface");
+    let t = Instant::now();
     // The surface is that of the part above the edge threshold (the paper's edge rule);
     // in sub-voxel mode each point is then placed from the local gray levels, so the
     // edge threshold chooses voxels, not positions.
@@ -212,8 +242,11 @@ fn pipeline<T: Voxel>(
     } else {
         binary_edge(&surface_mask, &EdgeOptions::default())
     };
+    times.surface = t.elapsed().as_secs_f64();
     spinner.set_message("finding interior voids");
+    let t = Instant::now();
     let voids = find_voids(&seg.mask);
+    times.voids = t.elapsed().as_secs_f64();
     spinner.finish_and_clear();
     if cloud.is_empty() {
         return Err(CliError::Usage(format!(
@@ -222,6 +255,7 @@ fn pipeline<T: Voxel>(
             args.threshold
         )));
     }
+    let t = Instant::now();
     write_cloud(&args.out, &cloud, &CloudWriteOptions::default())?;
     let voids_json = serde_json::to_value(&voids).map_err(|e| CliError::Internal(e.to_string()))?;
     if let Some(p) = &args.voids {
@@ -230,6 +264,7 @@ fn pipeline<T: Voxel>(
             std::io::Write::write_all(w, text.as_bytes()).map_err(|e| mesometry_formats::FormatError::io(p, e))
         })?;
     }
+    times.write = t.elapsed().as_secs_f64();
     Ok(serde_json::json!({
         "points": cloud.len(),
         "voxel_size": volume.voxel_size,
@@ -248,8 +283,81 @@ fn pipeline<T: Voxel>(
             "bad_pixels": bad,
         },
         "surface": if args.subvoxel { "subvoxel" } else { "binary_edge" },
+        "timings_s": times,
         "out": args.out.display().to_string(),
     }))
+}
+
+/// Streams every section of the stack, in order, through `f`, decoding on a second
+/// thread one section ahead: reading overlaps the processing of the previous section.
+/// Adds the decoding time to `times.read` and the time `f` had to wait for a section to
+/// `times.read_wait`. An error of `f` names the section's file.
+fn stream_sections<F>(reader: &mut StackReader, times: &mut StepTimes, mut f: F) -> Result<(), CliError>
+where
+    F: FnMut(&mut [u16], &mut StepTimes) -> Result<(), CoreError>,
+{
+    let n = reader.info().sections;
+    let len = reader.info().section_len();
+    // Two buffers circulate: one being decoded, one being processed.
+    let (full_tx, full_rx) = mpsc::sync_channel::<(usize, Result<Vec<u16>, FormatError>)>(1);
+    let (empty_tx, empty_rx) = mpsc::channel::<Vec<u16>>();
+    for _ in 0..2 {
+        empty_tx.send(vec![0u16; len]).map_err(|e| CliError::Internal(e.to_string()))?;
+    }
+    let (read_s, outcome) = std::thread::scope(|s| {
+        let rd = &mut *reader;
+        let tm = &mut *times;
+        let decoder = s.spawn(move || {
+            let mut busy = 0.0;
+            for k in 0..n {
+                let Ok(mut buf) = empty_rx.recv() else { break };
+                let t = Instant::now();
+                let r = rd.read_section(k, &mut buf).map(|()| buf);
+                busy += t.elapsed().as_secs_f64();
+                let stop = r.is_err();
+                if full_tx.send((k, r)).is_err() || stop {
+                    break;
+                }
+            }
+            busy
+        });
+        // The channel ends are moved in, so they close when this closure returns — early
+        // on an error too — and the decoder thread then stops instead of waiting.
+        let outcome = (move || -> Result<(), (Option<usize>, CliError)> {
+            for _ in 0..n {
+                let t = Instant::now();
+                let (k, r) = full_rx.recv().map_err(|e| (None, CliError::Internal(format!("section reader stopped: {e}"))))?;
+                tm.read_wait += t.elapsed().as_secs_f64();
+                let mut buf = r.map_err(|e| (None, e.into()))?;
+                f(&mut buf, tm).map_err(|e| (Some(k), CliError::Internal(e.to_string())))?;
+                // The decoder may have finished and dropped its end: nothing more to read then.
+                let _ = empty_tx.send(buf);
+            }
+            Ok(())
+        })();
+        (decoder.join().unwrap_or(0.0), outcome)
+    });
+    times.read += read_s;
+    outcome.map_err(|(k, e)| match (k, e) {
+        (Some(k), CliError::Internal(msg)) => CliError::Usage(format!("{}: {msg}", reader.section_path(k).display())),
+        (_, e) => e,
+    })
+}
+
+/// Wall time of each step (s), reported as `timings_s`: `read` (section decoding, on its
+/// own thread, overlapping the rest), `read_wait` (time the pipeline waited for it),
+/// `screen` (stuck-pixel statistics), `assemble` (repair, shift correction, averaging),
+/// `segment`, `surface` (edge-threshold mask and surface points), `voids`, `write`.
+#[derive(Debug, Default, serde::Serialize)]
+struct StepTimes {
+    read: f64,
+    read_wait: f64,
+    screen: f64,
+    assemble: f64,
+    segment: f64,
+    surface: f64,
+    voids: f64,
+    write: f64,
 }
 
 /// Voxel-wise AND of two masks on the same grid.

@@ -75,9 +75,24 @@ pub struct SimulateArgs {
     /// Knife striations on the cut face.
     #[arg(long)]
     pub striations: bool,
+    /// Least section size NX,NY in pixels: image the part in a full camera frame (the
+    /// paper's CCD: 2029,2044), centred in x–y.
+    #[arg(long, value_name = "NX,NY")]
+    pub frame: Option<String>,
+    /// Least number of sections; the part is centred in z.
+    #[arg(long, value_name = "N")]
+    pub sections: Option<usize>,
     /// Print the truth as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+fn parse_frame(s: &str) -> Result<[usize; 2], CliError> {
+    let v: Vec<Option<usize>> = s.split(',').map(|t| t.trim().parse().ok()).collect();
+    match v.as_slice() {
+        [Some(nx), Some(ny)] if *nx > 0 && *ny > 0 => Ok([*nx, *ny]),
+        _ => Err(CliError::Usage(format!("--frame {s}: expected two positive pixel counts NX,NY"))),
+    }
 }
 
 /// Runs `mesometry simulate`.
@@ -106,6 +121,10 @@ pub fn run(args: &SimulateArgs, ctx: &Context) -> Result<(), CliError> {
         Err(_) if !args.out.exists() && args.out.extension().is_none() => StackFormat::TiffFolder,
         Err(e) => return Err(e.into()),
     };
+    let frame = args.frame.as_deref().map(parse_frame).transpose()?;
+    if args.sections == Some(0) {
+        return Err(CliError::Usage("--sections 0: expected a positive number of sections".into()));
+    }
     let built = build_or_load(&args.part, &args.params)?;
     let model = &built.model;
     let pose = match args.pose {
@@ -124,6 +143,8 @@ pub fn run(args: &SimulateArgs, ctx: &Context) -> Result<(), CliError> {
         seed: args.seed,
         voids,
         particles,
+        frame,
+        sections: args.sections,
         ..Default::default()
     };
     // The simulator fits the stack around the posed part; artefacts need its size first.

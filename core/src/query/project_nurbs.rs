@@ -20,7 +20,8 @@
 //!    surface, so that is an upper bound of the distance).
 //! 2. One Newton run over the whole domain starts from the nearest sample moved by a
 //!    Gauss–Newton step in its tangent plane (stored, so free). Its distance prunes the
-//!    collected leaves again; the survivors are visited nearest box first. A leaf on
+//!    collected leaves again, first by their boxes, then by the boxes of their 2 × 2
+//!    sub-patches; the survivors are visited nearest box first. A leaf on
 //!    which F is provably convex for this query (the distance found is below the leaf's
 //!    convexity radius on the query's side, see below) is skipped when it holds the
 //!    foot point found, else searched by one Newton run restricted to it; any other leaf

@@ -41,9 +41,9 @@ const LEAF_MAX_SPLIT: usize = 8;
 /// The natural normal is `S_u × S_v`, normalised.
 #[derive(Clone)]
 pub struct NurbsSurface {
-    /// Degree in u (1 ..= [`NURBS_MAX_DEGREE`]).
+    /// Degree in u (1 ..= 31, `NURBS_MAX_DEGREE`).
     pub degree_u: usize,
-    /// Degree in v (1 ..= [`NURBS_MAX_DEGREE`]).
+    /// Degree in v (1 ..= 31, `NURBS_MAX_DEGREE`).
     pub degree_v: usize,
     /// Knot vector in u (clamped, non-decreasing, `count_u + degree_u + 1` knots).
     pub knots_u: Vec<f64>,
@@ -62,7 +62,7 @@ pub struct NurbsSurface {
 
 impl NurbsSurface {
     /// A checked NURBS surface. Errors ([`CoreError::InvalidNurbs`]) unless: both degrees
-    /// are in 1 ..= [`NURBS_MAX_DEGREE`]; there are at least `degree + 1` control points
+    /// are in 1 ..= 31, the value of `NURBS_MAX_DEGREE`; there are at least `degree + 1` control points
     /// per direction and `count_u · count_v` of them, all finite; each knot vector has
     /// `count + degree + 1` finite, non-decreasing knots, clamped (the first and last knot
     /// repeated exactly `degree + 1` times) with interior multiplicities ≤ `degree`; and
@@ -593,6 +593,7 @@ pub(crate) struct BvhNode {
 }
 
 impl BvhNode {
+
     /// Squared distance from `p` to the node's box.
     #[inline]
     pub(crate) fn lower_bound2(&self, p: &[f64; 3]) -> f64 {
@@ -907,8 +908,7 @@ fn subdivide(net: Net, u: [f64; 2], v: [f64; 2]) -> Vec<([f64; 2], [f64; 2], Net
             pieces = pieces
                 .into_iter()
                 .flat_map(|(u, net)| {
-                    let cols: Vec<(Vec<[f64; 4]>, Vec<[f64; 4]>)> =
-                        (0..net[0].len()).map(|j| halve(&net.iter().map(|row| row[j]).collect::<Vec<_>>())).collect();
+                    let cols: Vec<_> = (0..net[0].len()).map(|j| halve(&net.iter().map(|row| row[j]).collect::<Vec<_>>())).collect();
                     let rows = net.len();
                     let l: Net = (0..rows).map(|i| cols.iter().map(|c| c.0[i]).collect()).collect();
                     let r: Net = (0..rows).map(|i| cols.iter().map(|c| c.1[i]).collect()).collect();
@@ -1030,7 +1030,7 @@ fn build_bvh(leaves: &mut [Leaf]) -> Vec<BvhNode> {
         }
         let me = nodes.len();
         nodes.push(BvhNode { lo, hi, first: offset as u32, count: leaves.len() as u32 });
-        if leaves.len() <= 2 {
+        if leaves.len() <= 1 {
             return;
         }
         let axis = (0..3).max_by(|&a, &b| (chi[a] - clo[a]).total_cmp(&(chi[b] - clo[b]))).unwrap_or(0);
@@ -1067,12 +1067,14 @@ impl Evaluator {
                 (1, 2) => self.eval_power::<2, 3>(pf, u, v),
                 (3, 1) => self.eval_power::<4, 2>(pf, u, v),
                 (1, 3) => self.eval_power::<2, 4>(pf, u, v),
+                (3, 2) => self.eval_power::<4, 3>(pf, u, v),
+                (2, 3) => self.eval_power::<3, 4>(pf, u, v),
+                // Unreachable for degrees ≤ 3; the zero padding makes it exact anyway.
                 _ => self.eval_power::<4, 4>(pf, u, v),
             };
         }
         match self.p.max(self.q) + 1 {
-            0..=2 => self.eval_n::<2>(u, v),
-            3..=4 => self.eval_n::<4>(u, v),
+            0..=4 => self.eval_n::<4>(u, v),
             5..=6 => self.eval_n::<6>(u, v),
             7..=8 => self.eval_n::<8>(u, v),
             9..=16 => self.eval_n::<16>(u, v),
@@ -1324,6 +1326,48 @@ mod tests {
                     let p = s.eval(u, v).point;
                     let lb = l.lower_bound2(&[p.x, p.y, p.z]);
                     assert!(lb <= 1e-20, "leaf {:?}×{:?} misses S({u}, {v}): {lb}", l.u, l.v);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn sub_boxes_contain_their_sub_patches_and_power_form_matches_recurrence() {
+        // Also rational: halving in homogeneous coordinates must stay exact.
+        let base = wavy();
+        let w: Vec<f64> = (0..base.control_points.len()).map(|k| 0.5 + (k as f64 * 0.37).sin().abs()).collect();
+        let rational = NurbsSurface::try_new(3, 3, base.knots_u.clone(), base.knots_v.clone(), 16, 16, base.control_points.clone(), Some(w)).unwrap();
+        for s in [base, rational] {
+            let c = s.cache();
+            for (li, l) in c.leaves.iter().enumerate() {
+                let first = l.sub_first as usize;
+                for a in 0..=12 {
+                    for b in 0..=12 {
+                        let u = l.u[0] + (l.u[1] - l.u[0]) * a as f64 / 12.0;
+                        let v = l.v[0] + (l.v[1] - l.v[0]) * b as f64 / 12.0;
+                        let p = s.eval(u, v).point;
+                        let pa = [p.x, p.y, p.z];
+                        // The sub-patch holding (u, v) (row-major in u, v) contains S(u, v).
+                        let iu = ((a * LEAF_SUB) / 12).min(LEAF_SUB - 1);
+                        let iv = ((b * LEAF_SUB) / 12).min(LEAF_SUB - 1);
+                        let lb = c.sub_boxes[first + iu * LEAF_SUB + iv].lower_bound2(&pa);
+                        assert!(lb <= 1e-20, "leaf {li} sub ({iu}, {iv}) misses S({u}, {v}): {lb}");
+                        assert!(c.leaf_may_beat(li, &pa, 1e-18));
+                    }
+                }
+            }
+            // The power form (degree ≤ 3) against the B-spline recurrence (A2.3).
+            let e = &c.eval;
+            for k in 0..500 {
+                let (u, v) = ((k as f64 * 0.618_034) % 1.0, (k as f64 * 0.414_214) % 1.0);
+                let a = e.eval(u, v);
+                let b = e.eval_n::<4>(u, v);
+                let pairs = [(a.point.coords, b.point.coords), (a.du, b.du), (a.dv, b.dv), (a.duu, b.duu), (a.duv, b.duv), (a.dvv, b.dvv)];
+                // Derivative k scales as size·13^k (13 spans); both forms round at
+                // ~1e-15 of that.
+                for (o, (x, y)) in pairs.iter().enumerate() {
+                    let scale = s.size() * 13f64.powi([0, 1, 1, 2, 2, 2][o]);
+                    assert!((x - y).norm() <= 1e-12 * scale, "derivative {o} at ({u}, {v}): {x} vs {y}");
                 }
             }
         }

@@ -16,7 +16,9 @@
 //!   [k·sz, (k+1)·sz]. The model is mapped by `model_to_scan`; with
 //!   [`SimulateOptions::place_in_stack`] (default) the simulator then translates the
 //!   posed part so its bounding box (particles included) starts `margin_um` from the scan
-//!   origin, and the stack ends `margin_um` past it. The truth records the composite.
+//!   origin, and the stack ends `margin_um` past it. A full camera frame
+//!   ([`SimulateOptions::frame`], [`SimulateOptions::sections`]) makes the stack larger
+//!   and centres that box in it instead. The truth records the composite.
 //! * **Partial volume.** Coverage c ∈ [0, 1] of a pixel is the fraction of its
 //!   pixel × slab box inside the solid, estimated as the mean over `subsamples_z` planes
 //!   z = (k + (m + ½)/M)·sz (a midpoint rule in z) of the fraction of the pixel inside
@@ -131,6 +133,14 @@ pub struct SimulateOptions {
     pub striations: Option<StriationSpec>,
     /// Planes averaged per section thickness (partial volume in z); default 3.
     pub subsamples_z: usize,
+    /// Least section size (nx, ny) in pixels — a full camera frame (the paper's CCD:
+    /// 2029 × 2044) rather than a stack cropped to the part. The stack is at least this
+    /// large; with [`SimulateOptions::place_in_stack`] the part is centred in x–y in it.
+    /// Default `None`: the part's bounding box plus the margin.
+    pub frame: Option<[usize; 2]>,
+    /// Least number of sections; with `place_in_stack` the part is centred in z.
+    /// Default `None`: the part's extent plus the margin.
+    pub sections: Option<usize>,
 }
 
 impl Default for SimulateOptions {
@@ -152,6 +162,8 @@ impl Default for SimulateOptions {
             shift: None,
             striations: None,
             subsamples_z: 3,
+            frame: None,
+            sections: None,
         }
     }
 }
@@ -279,7 +291,7 @@ impl Simulator {
             hi = hi.sup(&(c + Vector3::repeat(p.radius_um)));
         }
         let m = opts.margin_um;
-        let (offset, extent) = if opts.place_in_stack {
+        let (mut offset, extent) = if opts.place_in_stack {
             (Vector3::repeat(m) - lo.coords, hi - lo + Vector3::repeat(2.0 * m))
         } else {
             if lo.iter().any(|&c| c < 0.0) {
@@ -292,6 +304,7 @@ impl Simulator {
             (Vector3::zeros(), hi.coords + Vector3::repeat(m))
         };
         let s = [opts.pixel_um, opts.pixel_um, opts.slice_um];
+        let least = [opts.frame.map(|f| f[0]), opts.frame.map(|f| f[1]), opts.sections];
         let mut dims = [0usize; 3];
         for a in 0..3 {
             let n = (extent[a] / s[a]).ceil();
@@ -301,6 +314,16 @@ impl Simulator {
                 )));
             }
             dims[a] = (n as usize).max(1);
+            if let Some(f) = least[a].filter(|&f| f > dims[a]) {
+                if f > MAX_SECTIONS {
+                    return Err(CoreError::InvalidGeometry(format!("a stack of {f} voxels along axis {a} is too large")));
+                }
+                dims[a] = f;
+                if opts.place_in_stack {
+                    // Centre the part (margins included) in the larger frame.
+                    offset[a] += 0.5 * (f as f64 * s[a] - extent[a]);
+                }
+            }
         }
         if dims[0].saturating_mul(dims[1]) > MAX_SECTION_PIXELS {
             return Err(CoreError::InvalidGeometry(format!(
@@ -731,4 +754,47 @@ pub fn place_particles(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A closed, outward-oriented axis-aligned box.
+    fn box_mesh(lo: [f64; 3], hi: [f64; 3]) -> TriMesh {
+        let vertices = (0..8)
+            .map(|i| {
+                let pick = |b: usize, a: usize| if (i >> b) & 1 == 1 { hi[a] } else { lo[a] };
+                Point3::new(pick(0, 0), pick(1, 1), pick(2, 2))
+            })
+            .collect();
+        let q = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+        let triangles = q.iter().flat_map(|f| [[f[0], f[1], f[2]], [f[0], f[2], f[3]]]).collect();
+        TriMesh { vertices, triangles, face_ids: vec![0; 12] }
+    }
+
+    #[test]
+    fn a_camera_frame_enlarges_the_stack_and_centres_the_part() {
+        let mesh = box_mesh([3.0, -4.0, 1.0], [23.0, 12.0, 9.0]);
+        let o = SimulateOptions { noise_sigma: 0.0, frame: Some([64, 50]), sections: Some(90), ..Default::default() };
+        let sim = Simulator::from_mesh(&mesh, "box", &o).unwrap();
+        assert_eq!(sim.dims(), [64, 50, 90]);
+        // The box centre (13, 4, 5) must land on the stack centre, exactly up to rounding.
+        let c = sim.model_to_scan() * Point3::new(13.0, 4.0, 5.0);
+        let want = [64.0 * 1.77 / 2.0, 50.0 * 1.77 / 2.0, 90.0 * 0.55 / 2.0];
+        for a in 0..3 {
+            assert!((c[a] - want[a]).abs() < 1e-9, "axis {a}: {} vs {}", c[a], want[a]);
+        }
+        // Coverage sums to the box's cross-section area in pixels (20 × 16 µm) in a
+        // section whose three sample planes all lie inside the box (z = 5 ± 4 µm).
+        let k = (c.z / 0.55) as usize;
+        let area: f64 = sim.section_coverage(k).unwrap().0.iter().sum();
+        assert!((area - 20.0 * 16.0 / (1.77 * 1.77)).abs() < 1e-9);
+        // A frame smaller than the part's box changes nothing.
+        let plain = Simulator::from_mesh(&mesh, "box", &SimulateOptions { noise_sigma: 0.0, ..Default::default() }).unwrap();
+        let small = SimulateOptions { frame: Some([2, 2]), sections: Some(1), ..plain.opts.clone() };
+        let small = Simulator::from_mesh(&mesh, "box", &small).unwrap();
+        assert_eq!(small.dims(), plain.dims());
+        assert_eq!(small.model_to_scan(), plain.model_to_scan());
+    }
 }

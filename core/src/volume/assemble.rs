@@ -53,6 +53,7 @@
 //! [`AssembleReport::sections_dropped`]) so that every voxel has the same thickness.
 use super::{Volume, Voxel};
 use crate::error::CoreError;
+use rayon::prelude::*;
 use serde::Serialize;
 
 /// How many raw sections are averaged into one voxel section.
@@ -171,6 +172,8 @@ pub struct SectionAssembler<T: Voxel> {
     data: Vec<T>,
     acc: Vec<u32>,
     acc_count: usize,
+    /// Rounded mean of every possible accumulator value, when that table is small.
+    mean_table: Option<Vec<T>>,
     prev: Option<(Vec<u16>, Vec<f64>, Vec<f64>)>,
     cum: [i64; 2],
     shifts: Vec<SectionShift>,
@@ -209,6 +212,7 @@ impl<T: Voxel> SectionAssembler<T> {
             data,
             acc: vec![0; plane],
             acc_count: 0,
+            mean_table: mean_table(n_avg, T::FULL_SCALE),
             prev: None,
             cum: [0, 0],
             shifts: Vec::new(),
@@ -247,23 +251,24 @@ impl<T: Voxel> SectionAssembler<T> {
                 None => self.prev = Some((section.to_vec(), px, py)),
             }
         }
-        // Accumulate the corrected section.
+        // Accumulate the corrected section, rows in parallel; the first section of a group
+        // overwrites the accumulator instead of adding to a cleared one.
         let [cx, cy] = self.cum;
-        if cx == 0 && cy == 0 {
-            for (a, &s) in self.acc.iter_mut().zip(section) {
-                *a += s as u32;
-            }
-        } else {
-            for j in 0..ny {
-                let sj = (j as i64 + cy).clamp(0, ny as i64 - 1) as usize;
-                let src = &section[sj * nx..(sj + 1) * nx];
-                let dst = &mut self.acc[j * nx..(j + 1) * nx];
-                for (i, a) in dst.iter_mut().enumerate() {
-                    let si = (i as i64 + cx).clamp(0, nx as i64 - 1) as usize;
-                    *a += src[si] as u32;
+        let first = self.acc_count == 0;
+        self.acc.par_chunks_mut(nx).enumerate().with_min_len(16).for_each(|(j, dst)| {
+            let sj = (j as i64 + cy).clamp(0, ny as i64 - 1) as usize;
+            let src = &section[sj * nx..(sj + 1) * nx];
+            match (cx == 0, first) {
+                (true, true) => dst.iter_mut().zip(src).for_each(|(a, &s)| *a = s as u32),
+                (true, false) => dst.iter_mut().zip(src).for_each(|(a, &s)| *a += s as u32),
+                _ => {
+                    for (i, a) in dst.iter_mut().enumerate() {
+                        let si = (i as i64 + cx).clamp(0, nx as i64 - 1) as usize;
+                        *a = if first { 0 } else { *a } + src[si] as u32;
+                    }
                 }
             }
-        }
+        });
         self.acc_count += 1;
         if self.acc_count == self.n_avg {
             let n = self.n_avg as u32;
@@ -273,8 +278,16 @@ impl<T: Voxel> SectionAssembler<T> {
             })?;
             // Rounded mean, halves up; u32 cannot overflow: n ≤ 65537 sections of u16 would
             // be needed.
-            self.data.extend(self.acc.iter().map(|&a| T::from_u16_saturating(((a + n / 2) / n).min(u16::MAX as u32) as u16)));
-            self.acc.fill(0);
+            let mean = |a: u32| T::from_u16_saturating(((a + n / 2) / n).min(u16::MAX as u32) as u16);
+            match &self.mean_table {
+                // An integer division per voxel costs more than the rest of the averaging;
+                // a table of every possible sum (n·full scale + 1 entries) replaces it.
+                Some(table) => {
+                    // Samples above full scale (possible in a u16 push) fall back to dividing.
+                    self.data.par_extend(self.acc.par_iter().map(|&a| table.get(a as usize).copied().unwrap_or_else(|| mean(a))))
+                }
+                None => self.data.par_extend(self.acc.par_iter().map(|&a| mean(a))),
+            }
             self.acc_count = 0;
         }
         Ok(())
@@ -308,17 +321,42 @@ impl<T: Voxel> SectionAssembler<T> {
     }
 }
 
-/// Column sums p_x and row sums p_y of a section.
+/// The rounded mean (a + ⌊n/2⌋) / n of every sum a of n samples up to `full_scale`, when
+/// the table has at most 2²⁰ entries (8-bit data: n·255 + 1).
+fn mean_table<T: Voxel>(n: usize, full_scale: u16) -> Option<Vec<T>> {
+    let len = n.checked_mul(full_scale as usize)?.checked_add(1)?;
+    (len <= 1 << 20).then(|| {
+        let n = n as u32;
+        (0..len as u32).map(|a| T::from_u16_saturating(((a + n / 2) / n).min(u16::MAX as u32) as u16)).collect()
+    })
+}
+
+/// Column sums p_x and row sums p_y of a section (bands of rows in parallel; integer
+/// sums, so the result does not depend on the split).
 fn profiles(sec: &[u16], nx: usize, ny: usize) -> (Vec<f64>, Vec<f64>) {
+    const BAND: usize = 64;
+    let bands: Vec<(Vec<u32>, Vec<u64>)> = sec[..nx * ny]
+        .par_chunks(nx * BAND)
+        .map(|band| {
+            // 64 rows of 16-bit samples sum below 2³²: u32 partials, which vectorise better.
+            let mut px = vec![0u32; nx];
+            let py = band
+                .chunks_exact(nx)
+                .map(|row| {
+                    for (p, &g) in px.iter_mut().zip(row) {
+                        *p += g as u32;
+                    }
+                    row.iter().map(|&g| g as u64).sum::<u64>()
+                })
+                .collect();
+            (px, py)
+        })
+        .collect();
     let mut px = vec![0u64; nx];
-    let mut py = vec![0.0; ny];
-    for (j, row) in sec.chunks_exact(nx).enumerate() {
-        let mut s = 0u64;
-        for (p, &g) in px.iter_mut().zip(row) {
-            *p += g as u64;
-            s += g as u64;
-        }
-        py[j] = s as f64;
+    let mut py = Vec::with_capacity(ny);
+    for (bx, by) in bands {
+        px.iter_mut().zip(bx).for_each(|(p, b)| *p += b as u64);
+        py.extend(by.into_iter().map(|v| v as f64));
     }
     (px.into_iter().map(|v| v as f64).collect(), py)
 }

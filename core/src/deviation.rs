@@ -1,0 +1,304 @@
+//! Deviation of a registered cloud from its model: the signed normal distance of every
+//! point to the exact surface of its nearest face, and its statistics overall, per face
+//! and per feature.
+//!
+//! Sign convention (the metrology one, and the paper's error maps): a **positive**
+//! deviation means the measured point lies *outside* the nominal material — the as-built
+//! surface stands proud of the drawing (extra material); a negative one means material is
+//! missing.
+//!
+//! Statistics are in micrometres. The standard deviation is the sample one (divisor
+//! n − 1; 0 for a single point). Percentiles follow the *linear interpolation between
+//! closest ranks* convention (Hyndman & Fan type 7, the default of R, NumPy and
+//! spreadsheet `PERCENTILE`): for sorted values x₀ ≤ … ≤ x_{n−1} and p ∈ [0, 1], with
+//! h = (n − 1)·p, P(p) = x_⌊h⌋ + (h − ⌊h⌋)·(x_⌊h⌋+1 − x_⌊h⌋). So P(0) is the minimum,
+//! P(1) the maximum, and P(0.5) the usual median.
+use crate::model::Model;
+use crate::register::{ClosestFace, Correspondence};
+use crate::Point3;
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// Summary statistics of a set of signed deviations (µm).
+///
+/// For an empty set `count` is 0 and every other field is NaN (written as `null` in JSON):
+/// there is no honest number to report.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DeviationStats {
+    /// Number of deviations.
+    pub count: usize,
+    /// Arithmetic mean.
+    pub mean: f64,
+    /// Sample standard deviation (divisor n − 1; 0 when n = 1).
+    pub std: f64,
+    /// Smallest (most negative) deviation.
+    pub min: f64,
+    /// Largest deviation.
+    pub max: f64,
+    /// Root mean square, √(Σ dᵢ² / n) — the RMS distance from nominal, not about the mean.
+    pub rms: f64,
+    /// 5th percentile (type-7 interpolation, see the module documentation).
+    pub p05: f64,
+    /// 95th percentile.
+    pub p95: f64,
+}
+
+impl DeviationStats {
+    /// Statistics of `values`; non-finite values are ignored.
+    ///
+    /// # Example
+    /// ```
+    /// use mesometry_core::deviation::DeviationStats;
+    /// let s = DeviationStats::from_values(&[1.0, 2.0, 3.0, 4.0, 10.0]);
+    /// assert_eq!(s.count, 5);
+    /// assert_eq!(s.mean, 4.0);
+    /// assert!((s.std - 12.5f64.sqrt()).abs() < 1e-15);
+    /// assert!((s.p05 - 1.2).abs() < 1e-15 && (s.p95 - 8.8).abs() < 1e-14);
+    /// ```
+    pub fn from_values(values: &[f64]) -> Self {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        sort_values(&mut v);
+        Self::from_sorted(&v)
+    }
+
+    /// Statistics of finite values already sorted ascending (the caller's guarantee; the
+    /// order statistics are wrong otherwise).
+    pub fn from_sorted(sorted: &[f64]) -> Self {
+        let n = sorted.len();
+        if n == 0 {
+            return DeviationStats {
+                count: 0,
+                mean: f64::NAN,
+                std: f64::NAN,
+                min: f64::NAN,
+                max: f64::NAN,
+                rms: f64::NAN,
+                p05: f64::NAN,
+                p95: f64::NAN,
+            };
+        }
+        let nf = n as f64;
+        // Two passes: the mean first, then squared residuals about it, which avoids the
+        // cancellation of Σx² − n·x̄² when the spread is small against the mean.
+        let mean = sorted.iter().sum::<f64>() / nf;
+        let ss: f64 = sorted.iter().map(|x| (x - mean) * (x - mean)).sum();
+        let std = if n > 1 { (ss / (nf - 1.0)).sqrt() } else { 0.0 };
+        // Scaled sum of squares: immune to overflow for |x| up to f64::MAX.
+        let scale = sorted[0].abs().max(sorted[n - 1].abs());
+        let rms = if scale > 0.0 {
+            scale * (sorted.iter().map(|x| (x / scale) * (x / scale)).sum::<f64>() / nf).sqrt()
+        } else {
+            0.0
+        };
+        DeviationStats {
+            count: n,
+            mean,
+            std,
+            min: sorted[0],
+            max: sorted[n - 1],
+            rms,
+            p05: percentile(sorted, 0.05),
+            p95: percentile(sorted, 0.95),
+        }
+    }
+}
+
+/// Sorts finite values ascending, in parallel for large sets.
+pub fn sort_values(v: &mut [f64]) {
+    if v.len() > 1 << 15 {
+        v.par_sort_unstable_by(f64::total_cmp);
+    } else {
+        v.sort_unstable_by(f64::total_cmp);
+    }
+}
+
+/// The `p`-quantile (p ∈ [0, 1], clamped) of ascending `sorted` values by linear
+/// interpolation between closest ranks (type 7, see the module documentation); NaN for an
+/// empty slice or a NaN `p`.
+///
+/// # Example
+/// ```
+/// use mesometry_core::deviation::percentile;
+/// assert_eq!(percentile(&[10.0, 20.0, 30.0, 40.0], 0.5), 25.0);
+/// assert_eq!(percentile(&[10.0, 20.0, 30.0, 40.0], 1.0), 40.0);
+/// ```
+pub fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let n = sorted.len();
+    if n == 0 || p.is_nan() {
+        return f64::NAN;
+    }
+    let h = (n - 1) as f64 * p.clamp(0.0, 1.0);
+    let lo = h.floor() as usize;
+    let hi = (lo + 1).min(n - 1);
+    let f = h - lo as f64;
+    // Written as a convex combination so equal neighbours give that value exactly.
+    if f == 0.0 {
+        sorted[lo]
+    } else {
+        sorted[lo] + f * (sorted[hi] - sorted[lo])
+    }
+}
+
+/// Deviation statistics of one feature's points.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FeatureDeviation {
+    /// Feature name.
+    pub feature: String,
+    /// Feature label (the paper's Table 2 letter), if any.
+    pub label: Option<String>,
+    /// Number of model faces labelled with the feature (whether or not points reached them).
+    pub faces: usize,
+    /// Statistics of the points assigned to those faces.
+    pub stats: DeviationStats,
+}
+
+/// Deviation statistics of one face's points.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FaceDeviation {
+    /// Model face index.
+    pub face: u32,
+    /// Name of the face's feature, if labelled.
+    pub feature: Option<String>,
+    /// Statistics of the points assigned to the face.
+    pub stats: DeviationStats,
+}
+
+/// The deviation of a cloud from a model: overall, per feature and per face.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DeviationReport {
+    /// All assigned (and included) points.
+    pub overall: DeviationStats,
+    /// One entry per model feature, in the model's feature order; a feature no point
+    /// reached has `count` 0 (and NaN statistics).
+    pub per_feature: Vec<FeatureDeviation>,
+    /// One entry per face that received at least one point, by ascending face index.
+    pub per_face: Vec<FaceDeviation>,
+    /// Included points without a correspondence (farther than the correspondence
+    /// distance from every face, or not finite).
+    pub unassigned: usize,
+}
+
+/// Signed normal deviation of every point (already in the model frame): its
+/// correspondence on the nearest face within `max_distance` µm, whose
+/// [`Correspondence::signed_distance`] is the deviation — positive = material outside
+/// nominal. `None` for points farther than `max_distance` from every face and for
+/// non-finite points. Runs in parallel over the points.
+pub fn point_deviations(points: &[Point3], index: &dyn ClosestFace, max_distance: f64) -> Vec<Option<Correspondence>> {
+    points
+        .par_iter()
+        .with_min_len(256)
+        .map(|p| {
+            if !p.iter().all(|c| c.is_finite()) {
+                return None;
+            }
+            index.closest(p, max_distance).filter(|c| c.signed_distance.is_finite())
+        })
+        .collect()
+}
+
+/// The deviation statistics of correspondences `corr` (from [`point_deviations`]) on
+/// `model`: overall, per feature and per face.
+///
+/// `include`, when given, selects the points that count (for example the registration's
+/// inliers, to leave particles out of the statistics); point `i` counts when
+/// `include[i]` is true, and points beyond the end of a shorter mask do not count.
+/// Correspondences on a face index the model does not have (a model/index mismatch)
+/// still count overall and per face, without a feature.
+pub fn summarize(model: &Model, corr: &[Option<Correspondence>], include: Option<&[bool]>) -> DeviationReport {
+    let included = |i: usize| include.is_none_or(|m| m.get(i).copied().unwrap_or(false));
+    let n_faces = model.faces.len();
+    let mut overall = Vec::with_capacity(corr.len());
+    let mut per_face: Vec<Vec<f64>> = vec![Vec::new(); n_faces];
+    // Faces beyond the model, kept apart so a bad index cannot make a huge allocation.
+    let mut stray: std::collections::BTreeMap<u32, Vec<f64>> = Default::default();
+    let mut unassigned = 0;
+    for (i, c) in corr.iter().enumerate() {
+        if !included(i) {
+            continue;
+        }
+        match c {
+            Some(c) if c.signed_distance.is_finite() => {
+                overall.push(c.signed_distance);
+                match per_face.get_mut(c.face as usize) {
+                    Some(v) => v.push(c.signed_distance),
+                    None => stray.entry(c.face).or_default().push(c.signed_distance),
+                }
+            }
+            _ => unassigned += 1,
+        }
+    }
+    // Feature buckets gathered from the face buckets before those are sorted in place.
+    let mut per_feat: Vec<Vec<f64>> = vec![Vec::new(); model.features.len()];
+    let mut feat_faces = vec![0usize; model.features.len()];
+    for (f, face) in model.faces.iter().enumerate() {
+        if let Some(id) = face.feature {
+            if let Some(bucket) = per_feat.get_mut(id.0 as usize) {
+                bucket.extend_from_slice(&per_face[f]);
+                feat_faces[id.0 as usize] += 1;
+            }
+        }
+    }
+    sort_values(&mut overall);
+    let overall = DeviationStats::from_sorted(&overall);
+
+    let face_stats: Vec<(u32, DeviationStats)> = per_face
+        .par_iter_mut()
+        .enumerate()
+        .filter(|(_, v)| !v.is_empty())
+        .map(|(f, v)| {
+            v.sort_unstable_by(f64::total_cmp);
+            (f as u32, DeviationStats::from_sorted(v))
+        })
+        .collect();
+    let mut per_face: Vec<FaceDeviation> = face_stats
+        .into_iter()
+        .map(|(f, stats)| FaceDeviation {
+            face: f,
+            feature: model.feature_name_of_face(f as usize).map(str::to_owned),
+            stats,
+        })
+        .collect();
+    for (f, mut v) in stray {
+        v.sort_unstable_by(f64::total_cmp);
+        per_face.push(FaceDeviation { face: f, feature: None, stats: DeviationStats::from_sorted(&v) });
+    }
+
+    let feat_stats: Vec<DeviationStats> = per_feat
+        .par_iter_mut()
+        .map(|v| {
+            sort_values(v);
+            DeviationStats::from_sorted(v)
+        })
+        .collect();
+    let per_feature = model
+        .features
+        .iter()
+        .zip(feat_stats)
+        .zip(feat_faces)
+        .map(|((f, stats), faces)| FeatureDeviation { feature: f.name.clone(), label: f.label.clone(), faces, stats })
+        .collect();
+    DeviationReport { overall, per_feature, per_face, unassigned }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentile_edges() {
+        assert!(percentile(&[], 0.5).is_nan());
+        assert_eq!(percentile(&[3.0], 0.05), 3.0);
+        assert_eq!(percentile(&[1.0, 2.0], 0.0), 1.0);
+        assert_eq!(percentile(&[1.0, 2.0], 2.0), 2.0); // clamped
+        assert_eq!(percentile(&[1.0, 2.0], 0.25), 1.25);
+    }
+
+    #[test]
+    fn empty_and_single() {
+        let e = DeviationStats::from_values(&[f64::NAN]);
+        assert_eq!(e.count, 0);
+        assert!(e.mean.is_nan() && e.p95.is_nan());
+        let s = DeviationStats::from_values(&[-2.5]);
+        assert_eq!((s.count, s.mean, s.std, s.min, s.max, s.rms, s.p05, s.p95), (1, -2.5, 0.0, -2.5, -2.5, 2.5, -2.5, -2.5));
+    }
+}

@@ -1,0 +1,160 @@
+//! `mesometry register`: align a cloud to a model's exact surfaces.
+use super::part::build_or_load;
+use crate::error::CliError;
+use crate::output::{print_json, Context};
+use clap::{Args, ValueEnum};
+use mesometry_core::index::ModelIndex;
+use mesometry_core::register::fine::{register, RegisterOptions, Registration};
+use mesometry_core::register::{coarse_align, CoarseOptions};
+use mesometry_core::{Model, PointCloud, Units};
+use mesometry_formats::{read_cloud, CloudReadOptions};
+use nalgebra::Isometry3;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// How registration starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Init {
+    /// Coarse alignment from any pose: principal axes plus a search over the symmetric
+    /// candidates (rotations about the axis, flips), scored by robust residual.
+    Auto,
+    /// Start from the cloud as it is (already roughly aligned).
+    None,
+}
+
+/// Arguments of `mesometry register`.
+#[derive(Debug, Args)]
+pub struct RegisterArgs {
+    /// The measured point cloud (.ply, .xyz, .ds …).
+    #[arg(long)]
+    pub cloud: PathBuf,
+    /// The nominal model: a model JSON, or a built-in part (liga-gear, ball, spring).
+    #[arg(long)]
+    pub model: String,
+    /// Length unit of the cloud's coordinates: um, mm, m or in.
+    #[arg(long, default_value = "um", value_name = "UNIT")]
+    pub cloud_units: String,
+    /// Initial alignment.
+    #[arg(long, value_enum, default_value_t = Init::Auto)]
+    pub init: Init,
+    /// Points farther than this from the model (µm) are ignored.
+    #[arg(long, value_name = "UM")]
+    pub max_distance: Option<f64>,
+    /// Print the result as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The outcome of aligning a cloud, shared by `register`, `compare` and `demo`.
+pub struct Aligned {
+    /// The fine registration.
+    pub registration: Registration,
+    /// Seconds spent in coarse alignment (0 without it).
+    pub coarse_seconds: f64,
+    /// Seconds spent in fine registration.
+    pub fine_seconds: f64,
+}
+
+/// Coarse (optional) then fine registration of `cloud` onto `model`.
+pub fn align(
+    cloud: &PointCloud,
+    model: &Model,
+    index: &ModelIndex,
+    init: Init,
+    max_distance: Option<f64>,
+) -> Result<Aligned, CliError> {
+    let t0 = Instant::now();
+    let initial = match init {
+        Init::None => Isometry3::identity(),
+        Init::Auto => coarse_align(&cloud.points, model, index, &CoarseOptions::default())?.transform,
+    };
+    let coarse_seconds = if init == Init::Auto { t0.elapsed().as_secs_f64() } else { 0.0 };
+    let t1 = Instant::now();
+    let opts = RegisterOptions { max_correspondence_distance: max_distance, ..Default::default() };
+    let registration = register(&cloud.points, index, &initial, &opts)?;
+    Ok(Aligned { registration, coarse_seconds, fine_seconds: t1.elapsed().as_secs_f64() })
+}
+
+/// The registration JSON of the command-line contract.
+pub fn registration_json(r: &Registration, seconds: f64) -> serde_json::Value {
+    serde_json::json!({
+        "transform": matrix_rows(&r.transform),
+        "rms_um": r.rms,
+        "iterations": r.iterations,
+        "converged": r.converged,
+        "points": r.points,
+        "inliers": r.inliers,
+        "sigma0_um": r.sigma0,
+        "uncertainty": {
+            "rotation_urad": r.rotation_sigma_urad,
+            "translation_um": r.translation_sigma_um,
+        },
+        "seconds": seconds,
+    })
+}
+
+/// A rigid transform as a 4×4 row-major matrix.
+pub fn matrix_rows(t: &Isometry3<f64>) -> [[f64; 4]; 4] {
+    let m = t.to_homogeneous();
+    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+}
+
+/// Reads a cloud with a unit given on the command line.
+pub fn read_cloud_with_units(path: &PathBuf, units: &str) -> Result<PointCloud, CliError> {
+    let u = Units::parse(units).ok_or_else(|| CliError::Usage(format!("--cloud-units {units}: expected um, mm, m or in")))?;
+    let c = read_cloud(path, &CloudReadOptions { unit_scale: u.to_micrometres(), ..Default::default() })?;
+    if c.len() < 6 {
+        return Err(CliError::Usage(format!("{}: {} points; registration needs at least 6", path.display(), c.len())));
+    }
+    Ok(c)
+}
+
+/// Warns when cloud and model differ in size by about 10³ — a unit mistake.
+pub fn warn_on_unit_mismatch(cloud: &PointCloud, model: &Model) {
+    let size = |b: Option<(mesometry_core::Point3, mesometry_core::Point3)>| b.map_or(0.0, |(lo, hi)| (hi - lo).norm());
+    let (c, m) = (size(cloud.bounds()), size(model.mesh.bounds()));
+    if c > 0.0 && m > 0.0 {
+        let r = c / m;
+        if !(0.03..=30.0).contains(&r) {
+            eprintln!(
+                "mesometry: warning: the cloud is {r:.3e} times the size of the model ({c:.4} vs {m:.4} µm across); \
+                 if its unit is not µm, say so with --cloud-units mm|m|in"
+            );
+        }
+    }
+}
+
+/// Runs `mesometry register`.
+pub fn run(args: &RegisterArgs, ctx: &Context) -> Result<(), CliError> {
+    let start = Instant::now();
+    let cloud = read_cloud_with_units(&args.cloud, &args.cloud_units)?;
+    let model = build_or_load(&args.model, &[])?.model;
+    warn_on_unit_mismatch(&cloud, &model);
+    let spinner = ctx.spinner("registering");
+    let index = ModelIndex::new(&model)?;
+    let a = align(&cloud, &model, &index, args.init, args.max_distance)?;
+    spinner.finish_and_clear();
+    let r = &a.registration;
+    let mut out = registration_json(r, start.elapsed().as_secs_f64());
+    out["coarse_seconds"] = a.coarse_seconds.into();
+    out["fine_seconds"] = a.fine_seconds.into();
+    if args.json {
+        print_json(&out);
+    } else {
+        let s = r.translation_sigma_um;
+        let w = r.rotation_sigma_urad;
+        eprintln!(
+            "{} → {}: RMS {:.4} µm over {} of {} points, {} iterations{}; u(t) = ({:.4}, {:.4}, {:.4}) µm, u(θ) = ({:.2}, {:.2}, {:.2}) µrad",
+            args.cloud.display(),
+            args.model,
+            r.rms,
+            r.inliers,
+            r.points,
+            r.iterations,
+            if r.converged { "" } else { " (NOT converged)" },
+            s[0], s[1], s[2], w[0], w[1], w[2]
+        );
+        println!("{}", serde_json::to_string_pretty(&out["transform"]).expect("json"));
+    }
+    Ok(())
+}

@@ -1,0 +1,105 @@
+//! End-to-end: `register`, `compare` and `demo`, run as a user runs them.
+mod common;
+use common::*;
+use mesometry_core::sample::{sample_surface, SampleOptions};
+use mesometry_core::PointCloud;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+fn pose_from_json(m: &serde_json::Value) -> Isometry3<f64> {
+    let e = |r: usize, c: usize| m[r][c].as_f64().unwrap();
+    let rot = nalgebra::Matrix3::from_fn(|r, c| e(r, c));
+    Isometry3::from_parts(
+        Translation3::new(e(0, 3), e(1, 3), e(2, 3)),
+        UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(rot)),
+    )
+}
+
+/// A noise-free cloud sampled on the gear, moved by an arbitrary rigid motion, comes back
+/// through `register --init auto` to within 1e-6 µm and 1e-8 rad.
+#[test]
+fn register_recovers_an_arbitrary_pose_exactly() {
+    let d = tempfile::tempdir().unwrap();
+    let model = mesometry_cad::liga_gear(&Default::default()).unwrap();
+    let cloud = sample_surface(&model, &SampleOptions { spacing: 4.0, face_ids: false }).unwrap();
+    let truth = Isometry3::from_parts(
+        Translation3::new(812.5, -233.0, 1405.25),
+        UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(Vector3::new(0.3, -1.0, 0.7)), 2.4),
+    );
+    let moved = PointCloud::from_points(cloud.points.iter().map(|p| truth * p).collect());
+    let path = d.path().join("moved.ply");
+    mesometry_formats::write_cloud(&path, &moved, &Default::default()).unwrap();
+    let out = mesometry_ok(&["register", "--cloud", s(&path), "--model", "liga-gear", "--json"]);
+    assert_eq!(out["converged"], true, "{out}");
+    let t = pose_from_json(&out["transform"]);
+    let err = t * truth; // should be the identity
+    let angle = err.rotation.angle();
+    let shift = err.translation.vector.norm();
+    eprintln!("pose error: {angle:.3e} rad, {shift:.3e} µm; RMS {} µm", out["rms_um"]);
+    assert!(angle < 1e-8, "rotation error {angle} rad");
+    // Translation of points across the part (r ≤ 332 µm): rotation error times radius plus shift.
+    assert!(shift + angle * 332.0 < 1e-6, "translation error {shift} µm");
+    for key in ["rms_um", "iterations", "points", "inliers", "seconds"] {
+        assert!(out.get(key).is_some(), "register --json lacks {key}");
+    }
+    assert_eq!(out["uncertainty"]["rotation_urad"].as_array().unwrap().len(), 3);
+    assert_eq!(out["uncertainty"]["translation_um"].as_array().unwrap().len(), 3);
+}
+
+/// The demo: the paper's gear as built through the whole pipeline; the measured mean
+/// deviation of every sidewall feature is within 0.2 µm of the truth, the void is found,
+/// the particles are removed, and the report's files are all there.
+#[test]
+fn demo_reproduces_the_injected_deviations() {
+    let d = tempfile::tempdir().unwrap();
+    let dir = d.path().join("demo");
+    let o = mesometry(&["demo", "--out", s(&dir), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    let json_start = text.find("\n{").map(|i| i + 1).unwrap_or(0);
+    let summary: serde_json::Value = serde_json::from_str(&text[json_start..]).expect("summary JSON after the tables");
+    assert_eq!(summary["registration"]["converged"], true, "{}", summary["registration"]);
+    for f in ["report.json", "report.html", "errormap-top.png", "errormap-side.png", "errormap-iso.png", "deviations.ply", "features.csv", "truth.json", "scan.ply", "voids.json"] {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    let section = report["sections"].as_array().unwrap().iter().find(|s| s["source"] == "demo").expect("truth section");
+    let mut checked = 0;
+    for row in section["rows"].as_array().unwrap() {
+        let name = row["name"].as_str().unwrap();
+        let (m, r) = (row["measured"].as_f64().unwrap(), row["reference"].as_f64().unwrap());
+        eprintln!("{name}: measured {m:+.3} truth {r:+.3}");
+        // Sub-voxel points are within ~0.06 voxel of the surface (tests/cli_volume.rs); the
+        // mean over thousands of points per feature is within 0.2 µm (0.11 voxel).
+        assert!((m - r).abs() < 0.2, "{name}: measured {m} vs truth {r}");
+        checked += 1;
+    }
+    assert!(checked >= 8, "{checked} features compared");
+    let extraction = &report["extraction"];
+    assert_eq!(extraction["voids"].as_array().unwrap().len(), 1);
+    assert_eq!(extraction["removed_components"].as_array().unwrap().len(), 3);
+    // deviations.ply reopens with one deviation per point.
+    let ply = mesometry_formats::read_cloud(dir.join("deviations.ply"), &Default::default()).unwrap();
+    assert_eq!(ply.scalar("deviation").unwrap().len(), ply.len());
+}
+
+/// compare on a cloud that is not there, a model that is not there, an output that is a
+/// file: exit 2, a message, nothing written.
+#[test]
+fn compare_refuses_bad_input() {
+    let d = tempfile::tempdir().unwrap();
+    let file = d.path().join("not-a-dir");
+    std::fs::write(&file, "x").unwrap();
+    let cloud = d.path().join("c.xyz");
+    std::fs::write(&cloud, "0 0 0\n1 0 0\n0 1 0\n0 0 1\n1 1 0\n1 0 1\n0 1 1\n").unwrap();
+    let cases: Vec<Vec<&str>> = vec![
+        vec!["compare", "--scan", "/no/such.ply", "--model", "liga-gear", "--out", s(d.path())],
+        vec!["compare", "--scan", s(&cloud), "--model", "/no/such.json", "--out", s(d.path())],
+        vec!["compare", "--scan", s(&cloud), "--model", "liga-gear", "--out", s(&file)],
+        vec!["register", "--cloud", s(&cloud), "--model", "teapot"],
+    ];
+    for a in cases {
+        let o = mesometry(&a);
+        assert_eq!(o.status.code(), Some(2), "{a:?}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("panicked"), "{a:?}");
+    }
+}
