@@ -103,3 +103,67 @@ fn compare_refuses_bad_input() {
         assert!(!stderr(&o).contains("panicked"), "{a:?}");
     }
 }
+
+/// A simulated DVI scan of the nominal gear in a random pose (default noise), extracted
+/// to sub-voxel points, registers to the truth within 0.05 voxel and 20 µrad — and still
+/// does with 20 % outliers added and 30 % of the surface missing.
+#[test]
+fn simulated_scan_registers_to_the_truth_pose() {
+    let d = tempfile::tempdir().unwrap();
+    let (stack, t, cloud) = (d.path().join("gear.nrrd"), d.path().join("truth.json"), d.path().join("scan.ply"));
+    mesometry_ok(&["simulate", "--part", "liga-gear", "--pose", "random", "--seed", "21", "--out", s(&stack), "--truth", s(&t)]);
+    mesometry_ok(&["extract", "--stack", s(&stack), "--threshold", "150", "--subvoxel", "--out", s(&cloud)]);
+    let truth: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&t).unwrap()).unwrap();
+    let model_to_scan = pose_from_json(&truth["model_to_scan"]);
+    let voxel = 1.77;
+    // `pre` is what was applied to the scan points before registration: the result should
+    // undo `pre` and the truth pose together.
+    let check = |path: &std::path::Path, init: &str, pre: Isometry3<f64>, what: &str| {
+        let out = mesometry_ok(&["register", "--cloud", s(path), "--model", "liga-gear", "--init", init, "--json"]);
+        let err = pose_from_json(&out["transform"]) * pre * model_to_scan;
+        let angle = err.rotation.angle();
+        // Largest displacement of a point of the part (radius ≤ 332 µm, centred at the origin).
+        let disp = err.translation.vector.norm() + angle * 332.0;
+        eprintln!("{what}: {:.3} µrad, largest displacement {:.4} µm ({:.4} voxel), converged {}", angle * 1e6, disp, disp / voxel, out["converged"]);
+        assert_eq!(out["converged"], true, "{what}");
+        assert!(angle <= 20e-6, "{what}: rotation error {angle} rad");
+        assert!(disp <= 0.05 * voxel, "{what}: displacement {disp} µm");
+    };
+    check(&cloud, "auto", Isometry3::identity(), "clean scan, from any pose");
+    // 30 % of the surface missing (a contiguous slab of the scan) and 20 % outliers
+    // (points 5–30 µm off the surface, scattered around the part).
+    let c = mesometry_formats::read_cloud(&cloud, &Default::default()).unwrap();
+    let (lo, hi) = c.bounds().unwrap();
+    let axis = (0..3).max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b]))).unwrap();
+    let mut xs: Vec<f64> = c.points.iter().map(|p| p[axis]).collect();
+    xs.sort_by(f64::total_cmp);
+    let cut = xs[(xs.len() as f64 * 0.3) as usize];
+    let normals = c.normals.as_ref().unwrap();
+    let kept: Vec<usize> = (0..c.len()).filter(|&i| c.points[i][axis] > cut).collect();
+    let mut pts: Vec<_> = kept.iter().map(|&i| c.points[i]).collect();
+    let n_out = pts.len() / 4; // 20 % of the final cloud
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut rnd = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for _ in 0..n_out {
+        let i = kept[(rnd() * kept.len() as f64) as usize % kept.len()];
+        let off = 5.0 + 25.0 * rnd();
+        let sign = if rnd() < 0.5 { -1.0 } else { 1.0 };
+        pts.push(c.points[i] + normals[i] * (sign * off));
+    }
+    // Fine registration's robustness is under test here, so the damaged scan starts near
+    // the truth: 2° and 10 µm off (coarse alignment of heavily damaged scans is a
+    // separate matter).
+    let near = Isometry3::from_parts(
+        Translation3::new(6.0, -8.0, 0.0),
+        UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(Vector3::new(1.0, 2.0, -0.5)), 2f64.to_radians()),
+    ) * model_to_scan.inverse();
+    let damaged = d.path().join("damaged.ply");
+    let moved = PointCloud::from_points(pts.iter().map(|p| near * p).collect());
+    mesometry_formats::write_cloud(&damaged, &moved, &Default::default()).unwrap();
+    check(&damaged, "none", near, "30 % missing, 20 % outliers, 2° / 10 µm start");
+}

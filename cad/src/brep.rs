@@ -17,6 +17,11 @@
 //!   rectangle covered by the boundary. The tessellation is truck-meshalgo's, per face,
 //!   welded into one closed mesh.
 //!
+//!   Cones (e.g. from [`model_to_truck`]'s rational patches) are recognised from the
+//!   circles through the first and last sample columns.
+//! * [`model_to_truck`]: a general [`Model`] of planes, cylinders, cones and whole-domain
+//!   NURBS faces into one truck shell with welded shared edges (see its docs).
+//!
 //! Not converted: truck `RevolutedCurve` surfaces that are not cylinders
 //! ([`CadError::Unsupported`]); a non-rectangular trim on a cylinder or NURBS face is
 //! recorded as its bounding parameter rectangle.
@@ -25,10 +30,11 @@ use crate::error::CadError;
 use crate::extrude::ExtrudeOptions;
 use crate::profile::Profile;
 use mesometry_core::{
-    Cylinder, Face, Model, NurbsSurface, Placement, Plane, Point3, TriMesh, Trim, TrimCurve, TrimLoop, Units,
-    Vector3,
+    Cone, Cylinder, Face, Model, NurbsSurface, Placement, Plane, Point3, Surface, SurfaceGeometry, TriMesh, Trim, TrimCurve,
+    TrimLoop, Units, Vector3,
 };
-use std::f64::consts::{PI, TAU};
+use std::collections::HashMap;
+use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use truck_meshalgo::prelude::{MeshableShape, PolygonMesh};
 use truck_modeling as tm;
 use truck_modeling::{builder, BoundedCurve, Invertible, ParametricCurve, ParametricSurface, ParametricSurface3D};
@@ -196,6 +202,8 @@ pub struct BrepImportInfo {
     pub planes: usize,
     /// Faces recognised as exact cylinders.
     pub cylinders: usize,
+    /// Faces recognised as exact cones.
+    pub cones: usize,
     /// Faces kept as NURBS.
     pub nurbs: usize,
     /// Boundary curves that were neither lines nor circle arcs, written as polylines into
@@ -211,6 +219,7 @@ pub fn truck_solid_to_model(solid: &tm::Solid, name: &str, chordal_tolerance: f6
         let (m, i) = truck_shell_to_model(shell, name, chordal_tolerance)?;
         info.planes += i.planes;
         info.cylinders += i.cylinders;
+        info.cones += i.cones;
         info.nurbs += i.nurbs;
         info.polyline_trim_curves += i.polyline_trim_curves;
         match &mut model {
@@ -321,6 +330,34 @@ fn convert_face(f: &tm::Face, i: usize, scale: f64, info: &mut BrepImportInfo) -
         let umax = us.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         return Ok(Face::new(cyl, reversed, Trim::Rect { u: [umin, umax], v: [vmin, vmax] }, None));
     }
+    // The oriented surface of an inverted truck face swaps u and v: try both grid orders.
+    let transposed: Vec<usize> = (0..N * N).map(|k| (k % N) * N + k / N).collect();
+    let cone_fit = fit_cone(&pts, &nrm, N, tol).or_else(|| {
+        let (tp, tn): (Vec<Point3>, Vec<Vector3>) = transposed.iter().map(|&k| (pts[k], nrm[k])).unzip();
+        fit_cone(&tp, &tn, N, tol)
+    });
+    if let Some((cone, reversed)) = cone_fit {
+        info.cones += 1;
+        // u = angle from the reference direction, unwrapped along the boundary; v = generator length.
+        let pl = cone.placement;
+        let ca = cone.half_angle.cos();
+        let mut us: Vec<f64> = Vec::new();
+        let (mut vmin, mut vmax) = (f64::INFINITY, f64::NEG_INFINITY);
+        for p in boundary.iter().chain(pts.iter()) {
+            let l = pl.to_local(p);
+            let a = l.y.atan2(l.x);
+            let a = match us.last() {
+                Some(&prev) => prev + (a - prev + PI).rem_euclid(TAU) - PI,
+                None => a,
+            };
+            us.push(a);
+            vmin = vmin.min(l.z / ca);
+            vmax = vmax.max(l.z / ca);
+        }
+        let umin = us.iter().copied().fold(f64::INFINITY, f64::min);
+        let umax = us.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        return Ok(Face::new(cone, reversed, Trim::Rect { u: [umin, umax], v: [vmin, vmax] }, None));
+    }
     let (nurbs, orientation) = match f.surface() {
         tm::Surface::NurbsSurface(s) => {
             let cps = s.control_points();
@@ -409,6 +446,49 @@ fn fit_cylinder(pts: &[Point3], nrm: &[Vector3], tol: f64) -> Option<(Cylinder, 
     Some((Cylinder::try_new(place, r.abs()).ok()?, r < 0.0))
 }
 
+/// Cone through an `n × n` sample grid (rows of constant first parameter): the circles
+/// through three points of the first and last sample column give two axis points and
+/// radii; every sample must lie on the cone they define within `tol`, and the sampled
+/// normals must agree with its outward normal up to one common sign (`true` = reversed).
+fn fit_cone(pts: &[Point3], nrm: &[Vector3], n: usize, tol: f64) -> Option<(Cone, bool)> {
+    let circle = |a: Point3, b: Point3, c: Point3| -> Option<(Point3, f64)> {
+        // Circumcentre of a triangle in 3-D.
+        let (ab, ac) = (b - a, c - a);
+        let w = ab.cross(&ac);
+        let w2 = w.norm_squared();
+        if w2 <= 1e-300 {
+            return None;
+        }
+        let o = a + (w.cross(&ab) * ac.norm_squared() + ac.cross(&w) * ab.norm_squared()) / (2.0 * w2);
+        Some((o, (a - o).norm()))
+    };
+    // Column j: samples with second parameter index j, first index 0, n/2, n−1.
+    let col = |j: usize| circle(pts[j], pts[(n / 2) * n + j], pts[(n - 1) * n + j]);
+    let ((c0, r0), (c1, r1)) = (col(0)?, col(n - 1)?);
+    let axis_v = c1 - c0;
+    let len = axis_v.norm();
+    if len <= tol || (r1 - r0).abs() <= tol {
+        return None;
+    }
+    let (axis, alpha) = (axis_v / len, (r1 - r0).atan2(len));
+    let radial = pts[0] - c0;
+    let place = Placement::try_new(c0, axis, radial - axis * radial.dot(&axis)).ok()?;
+    let cone = Cone::try_new(place, r0, alpha).ok()?;
+    let mut sign = 0.0;
+    for (p, nr) in pts.iter().zip(nrm) {
+        let pr = cone.project(p);
+        if pr.signed_distance.abs() > tol {
+            return None;
+        }
+        let d = pr.normal.dot(nr);
+        if (d.abs() - 1.0).abs() > 1e-9 || d * sign < 0.0 {
+            return None;
+        }
+        sign = d;
+    }
+    Some((cone, sign < 0.0))
+}
+
 /// A plane face whose trim is the face's boundary wires in the plane's (u, v).
 fn plane_face(f: &tm::Face, o: Point3, n: Vector3, info: &mut BrepImportInfo) -> Result<Face, CadError> {
     let plane = Plane::try_new(o, n)?;
@@ -482,4 +562,332 @@ fn circle_arc(s: &[[f64; 2]]) -> Option<TrimCurve> {
     let (dm, de) = ((ang(b) - a0).rem_euclid(TAU), (ang(c) - a0).rem_euclid(TAU));
     let sweep = if dm < de { de } else { de - TAU };
     Some(TrimCurve::Arc { center, radius: r, start_angle: a0, sweep })
+}
+
+/// Converts a [`Model`] into one truck [`tm::Shell`] whose faces carry exact truck
+/// geometry, edges shared between faces welded into the *same* truck edge.
+///
+/// * **Plane** faces with [`Trim::Loops`]: a truck `Plane` (`(u, v)` = the model plane's)
+///   with one wire per trim loop — trim lines become truck lines, trim arcs truck's
+///   rational circle arcs split into equal pieces of at most π/2. A [`Trim::Rect`] on a
+///   plane is its four-line loop.
+/// * **Cylinder** and **Cone** faces trimmed by a rectangle or a polygon in `(u, v)`: the
+///   exact rational NURBS surface of degree (2, 1) over the trim's bounding rectangle
+///   (quadratic circle arcs of at most π/2 around the axis, straight generators). Trim
+///   lines of constant `u` become generator lines, of constant `v` circle arcs split as
+///   on planes, and any other trim line the straight chord between its exact end points
+///   (the polyline joints of a drafted wall; the neighbouring plane has the same chord).
+/// * **NURBS** faces over their whole domain ([`Trim::Rect`] equal to the domain): the
+///   same truck NURBS surface, bounded by its four iso-parameter boundary curves.
+///
+/// Vertices are welded within 1e-7 of the model size, edges by their two vertices and
+/// their mid point, so the shell is closed where the model's faces share their edges
+/// exactly. Spheres, tori, arcs in the trim of a curved face, NURBS faces trimmed
+/// inside their domain, and cylinders or cones spanning a whole turn (their seam would
+/// be used twice in one wire, which truck rejects as not simple) are
+/// [`CadError::Unsupported`] (naming the face and its kind).
+///
+/// # Example
+/// ```
+/// use mesometry_cad::brep::model_to_truck;
+/// use mesometry_cad::{extrude, ExtrudeOptions, Profile, ProfileEdge, ProfileLoop, ProfileSegment};
+/// use std::f64::consts::PI;
+/// let half = |a0: f64| ProfileSegment::Arc { center: [0.0, 0.0], radius: 100.0, start_angle: a0, sweep: PI };
+/// let p = Profile { loops: vec![ProfileLoop { edges: vec![ProfileEdge::new(half(0.0), None), ProfileEdge::new(half(PI), None)] }] };
+/// let model = extrude(&p, &ExtrudeOptions::default()).unwrap();
+/// let shell = model_to_truck(&model).unwrap();
+/// assert_eq!(shell.len(), model.faces.len());
+/// assert_eq!(shell.shell_condition(), truck_modeling::topology::ShellCondition::Closed);
+/// ```
+pub fn model_to_truck(model: &Model) -> Result<tm::Shell, CadError> {
+    let mut scale: f64 = 1.0;
+    for v in &model.mesh.vertices {
+        scale = scale.max(v.coords.abs().max());
+    }
+    let mut w = Welder { tol: 1e-7 * scale, cells: HashMap::new(), vertices: Vec::new(), edges: HashMap::new() };
+    let mut shell = tm::Shell::new();
+    for (i, f) in model.faces.iter().enumerate() {
+        let unsupported = |why: &str| CadError::Unsupported(format!("face {i} ({:?}): {why}", f.surface.kind()));
+        let face = match &f.surface {
+            SurfaceGeometry::Plane(p) => {
+                let pl = p.placement;
+                let o = pl.origin;
+                let surface = tm::Surface::Plane(tm::Plane::new(
+                    tpt(o),
+                    tpt(o + pl.ref_direction),
+                    tpt(o + pl.y_direction()),
+                ));
+                let wires = trim_loops(&f.trim)
+                    .iter()
+                    .map(|l| {
+                        let mut pieces = Vec::new();
+                        for c in &l.curves {
+                            match *c {
+                                TrimCurve::Line { from, to } => {
+                                    pieces.push(Piece::Line(p.point_at(from[0], from[1]), p.point_at(to[0], to[1])))
+                                }
+                                TrimCurve::Arc { center, radius, start_angle, sweep } => {
+                                    let at = |a: f64| p.point_at(center[0] + radius * a.cos(), center[1] + radius * a.sin());
+                                    let n = arc_pieces(sweep);
+                                    for k in 0..n {
+                                        let a0 = start_angle + sweep * k as f64 / n as f64;
+                                        let a1 = start_angle + sweep * (k + 1) as f64 / n as f64;
+                                        pieces.push(Piece::Arc(at(a0), at(0.5 * (a0 + a1)), at(a1)));
+                                    }
+                                }
+                            }
+                        }
+                        w.wire(&pieces)
+                    })
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(|e| unsupported(&e))?;
+                tm::Face::try_new(wires, surface).map_err(|e| unsupported(&format!("truck face: {e}")))?
+            }
+            SurfaceGeometry::Cylinder(_) | SurfaceGeometry::Cone(_) => {
+                let s = f.surface.as_surface();
+                let loops = trim_loops(&f.trim);
+                let (mut u0, mut u1, mut v0, mut v1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+                for c in loops.iter().flat_map(|l| &l.curves) {
+                    let TrimCurve::Line { from, .. } = *c else {
+                        return Err(unsupported("a circle arc in the (u, v) trim of a curved face"));
+                    };
+                    (u0, u1, v0, v1) = (u0.min(from[0]), u1.max(from[0]), v0.min(from[1]), v1.max(from[1]));
+                }
+                if !(u1 - u0 > 0.0 && u1 - u0 <= TAU * (1.0 + 1e-12) && v1 > v0) {
+                    return Err(unsupported(&format!("trim spans u [{u0}, {u1}], v [{v0}, {v1}]")));
+                }
+                let surface = revolved_patch(&f.surface, [u0, u1], [v0, v1]).map_err(|e| unsupported(&e))?;
+                // Relative tolerance for "constant u / v" in the trim: exact copies in practice.
+                let eps = 1e-12 * (1.0 + u1.abs().max(u0.abs()) + v1.abs().max(v0.abs()));
+                let wires = loops
+                    .iter()
+                    .map(|l| {
+                        let mut pieces = Vec::new();
+                        for c in &l.curves {
+                            let TrimCurve::Line { from, to } = *c else { unreachable!("checked above") };
+                            let (p0, p1) = (s.point_at(from[0], from[1]), s.point_at(to[0], to[1]));
+                            if (from[1] - to[1]).abs() <= eps && (from[0] - to[0]).abs() > eps {
+                                let n = arc_pieces(to[0] - from[0]);
+                                for k in 0..n {
+                                    let a0 = from[0] + (to[0] - from[0]) * k as f64 / n as f64;
+                                    let a1 = from[0] + (to[0] - from[0]) * (k + 1) as f64 / n as f64;
+                                    pieces.push(Piece::Arc(
+                                        s.point_at(a0, from[1]),
+                                        s.point_at(0.5 * (a0 + a1), from[1]),
+                                        s.point_at(a1, from[1]),
+                                    ));
+                                }
+                            } else {
+                                pieces.push(Piece::Line(p0, p1));
+                            }
+                        }
+                        w.wire(&pieces)
+                    })
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(|e| unsupported(&e))?;
+                tm::Face::try_new(wires, surface).map_err(|e| unsupported(&format!("truck face: {e}")))?
+            }
+            SurfaceGeometry::Nurbs(n) => {
+                let (du, dv) = n.domain();
+                match f.trim {
+                    Trim::Rect { u, v } if u == du && v == dv => {}
+                    _ => return Err(unsupported("a NURBS face trimmed inside its domain")),
+                }
+                let (cu, cv) = (n.count_u, n.count_v);
+                let h = |i: usize, j: usize| {
+                    let p = n.control_points[i * cv + j];
+                    let wt = n.weights.as_ref().map_or(1.0, |w| w[i * cv + j]);
+                    tm::Vector4::new(p.x * wt, p.y * wt, p.z * wt, wt)
+                };
+                let net: Vec<Vec<tm::Vector4>> = (0..cu).map(|i| (0..cv).map(|j| h(i, j)).collect()).collect();
+                let surface = tm::BSplineSurface::try_new(
+                    (tm::KnotVec::from(n.knots_u.clone()), tm::KnotVec::from(n.knots_v.clone())),
+                    net,
+                )
+                .map_err(|e| unsupported(&format!("truck NURBS: {e}")))?;
+                // Clamped knots: each boundary iso-curve is a row or column of the net.
+                let curve = |knots: &[f64], cps: Vec<tm::Vector4>| -> Result<tm::NurbsCurve<tm::Vector4>, String> {
+                    Ok(tm::NurbsCurve::new(
+                        tm::BSplineCurve::try_new(tm::KnotVec::from(knots.to_vec()), cps).map_err(|e| e.to_string())?,
+                    ))
+                };
+                let (ku, kv) = (&n.knots_u, &n.knots_v);
+                let sides = [
+                    curve(ku, (0..cu).map(|i| h(i, 0)).collect()),
+                    curve(kv, (0..cv).map(|j| h(cu - 1, j)).collect()),
+                    curve(ku, (0..cu).rev().map(|i| h(i, cv - 1)).collect()).map(|c| reverse_knots(c, ku)),
+                    curve(kv, (0..cv).rev().map(|j| h(0, j)).collect()).map(|c| reverse_knots(c, kv)),
+                ];
+                let mut pieces = Vec::new();
+                for c in sides {
+                    pieces.push(Piece::Nurbs(c.map_err(|e| unsupported(&e))?));
+                }
+                let wire = w.wire(&pieces).map_err(|e| unsupported(&e))?;
+                tm::Face::try_new(vec![wire], tm::Surface::NurbsSurface(tm::NurbsSurface::new(surface)))
+                    .map_err(|e| unsupported(&format!("truck face: {e}")))?
+            }
+            SurfaceGeometry::Sphere(_) | SurfaceGeometry::Torus(_) => {
+                return Err(unsupported(
+                    "truck faces need boundary edges between distinct vertices; a closed sphere or torus face has none",
+                ))
+            }
+        };
+        shell.push(if f.reversed { face.inverse() } else { face });
+    }
+    Ok(shell)
+}
+
+fn tpt(p: Point3) -> tm::Point3 {
+    tm::Point3::new(p.x, p.y, p.z)
+}
+
+/// Number of equal pieces of at most π/2 an arc of `sweep` is split into; the same
+/// rule on both faces of an edge gives the same split points.
+fn arc_pieces(sweep: f64) -> usize {
+    ((sweep.abs() / FRAC_PI_2 - 1e-9).ceil() as usize).max(1)
+}
+
+fn trim_loops(t: &Trim) -> Vec<TrimLoop> {
+    match *t {
+        Trim::Loops { ref loops } => loops.clone(),
+        Trim::Rect { u, v } => {
+            let c = [[u[0], v[0]], [u[1], v[0]], [u[1], v[1]], [u[0], v[1]]];
+            vec![TrimLoop { curves: (0..4).map(|k| TrimCurve::Line { from: c[k], to: c[(k + 1) % 4] }).collect() }]
+        }
+    }
+}
+
+/// A NURBS curve traversed backwards, its knots mirrored back onto the original domain.
+fn reverse_knots(c: tm::NurbsCurve<tm::Vector4>, knots: &[f64]) -> tm::NurbsCurve<tm::Vector4> {
+    let (a, b) = (knots[0], knots[knots.len() - 1]);
+    let cps = c.control_points().clone();
+    let k: Vec<f64> = knots.iter().rev().map(|t| a + b - t).collect();
+    tm::NurbsCurve::new(tm::BSplineCurve::new(tm::KnotVec::from(k), cps))
+}
+
+/// The exact rational (2, 1) NURBS patch of a cylinder or cone over `u × v` (u the angle,
+/// v the height / generator length), natural normal preserved (u, v increasing).
+fn revolved_patch(s: &SurfaceGeometry, u: [f64; 2], v: [f64; 2]) -> Result<tm::Surface, String> {
+    let (pl, radius_at, height_at): (Placement, Box<dyn Fn(f64) -> f64>, Box<dyn Fn(f64) -> f64>) = match *s {
+        SurfaceGeometry::Cylinder(c) => (c.placement, Box::new(move |_| c.radius), Box::new(|v| v)),
+        SurfaceGeometry::Cone(c) => {
+            let (sa, ca) = c.half_angle.sin_cos();
+            (c.placement, Box::new(move |v| c.radius + v * sa), Box::new(move |v| v * ca))
+        }
+        _ => return Err("not a surface of revolution".into()),
+    };
+    let n = arc_pieces(u[1] - u[0]);
+    let half = (u[1] - u[0]) / (2 * n) as f64;
+    let wmid = half.cos();
+    let (x, y, z) = (pl.ref_direction, pl.y_direction(), pl.axis);
+    let at = |a: f64, v: f64, scale: f64, w: f64| {
+        let p = pl.origin + (x * a.cos() + y * a.sin()) * (radius_at(v) * scale) + z * height_at(v);
+        tm::Vector4::new(p.x * w, p.y * w, p.z * w, w)
+    };
+    let mut net = Vec::with_capacity(2 * n + 1);
+    for k in 0..=2 * n {
+        let a = u[0] + half * k as f64;
+        let (sc, w) = if k % 2 == 1 { (1.0 / wmid, wmid) } else { (1.0, 1.0) };
+        net.push(vec![at(a, v[0], sc, w), at(a, v[1], sc, w)]);
+    }
+    let mut ku = vec![0.0; 3];
+    for k in 1..n {
+        ku.extend([k as f64, k as f64]);
+    }
+    ku.extend([n as f64; 3]);
+    let b = tm::BSplineSurface::try_new((tm::KnotVec::from(ku), tm::KnotVec::from(vec![0.0, 0.0, 1.0, 1.0])), net)
+        .map_err(|e| e.to_string())?;
+    Ok(tm::Surface::NurbsSurface(tm::NurbsSurface::new(b)))
+}
+
+/// One boundary curve of a face before welding.
+enum Piece {
+    /// Straight segment.
+    Line(Point3, Point3),
+    /// Circle arc start, mid point, end (at most π/2).
+    Arc(Point3, Point3, Point3),
+    /// A NURBS curve.
+    Nurbs(tm::NurbsCurve<tm::Vector4>),
+}
+
+impl Piece {
+    fn ends(&self) -> (Point3, Point3, Point3) {
+        match self {
+            Piece::Line(a, b) => (*a, Point3::from((a.coords + b.coords) / 2.0), *b),
+            Piece::Arc(a, m, b) => (*a, *m, *b),
+            Piece::Nurbs(c) => {
+                let (t0, t1) = c.range_tuple();
+                (na(c.subs(t0)), na(c.subs(0.5 * (t0 + t1))), na(c.subs(t1)))
+            }
+        }
+    }
+}
+
+/// Shared truck vertices and edges, found by position.
+struct Welder {
+    tol: f64,
+    cells: HashMap<[i64; 3], Vec<usize>>,
+    vertices: Vec<(Point3, tm::Vertex)>,
+    /// (front index, back index) → edges with their mid points.
+    edges: HashMap<(usize, usize), Vec<(Point3, tm::Edge)>>,
+}
+
+impl Welder {
+    fn cell(&self, p: &Point3) -> [i64; 3] {
+        let g = 10.0 * self.tol;
+        [(p.x / g).floor() as i64, (p.y / g).floor() as i64, (p.z / g).floor() as i64]
+    }
+
+    fn vertex(&mut self, p: Point3) -> usize {
+        let c = self.cell(&p);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(list) = self.cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
+                        if let Some(&i) = list.iter().find(|&&i| (self.vertices[i].0 - p).norm() <= self.tol) {
+                            return i;
+                        }
+                    }
+                }
+            }
+        }
+        self.vertices.push((p, builder::vertex(tpt(p))));
+        self.cells.entry(c).or_default().push(self.vertices.len() - 1);
+        self.vertices.len() - 1
+    }
+
+    fn edge(&mut self, piece: &Piece) -> Result<tm::Edge, String> {
+        let (a, m, b) = piece.ends();
+        let (ia, ib) = (self.vertex(a), self.vertex(b));
+        if ia == ib {
+            return Err(format!("a boundary curve from {a:?} to {b:?} closes on itself"));
+        }
+        let key = (ia.min(ib), ia.max(ib));
+        if let Some(list) = self.edges.get(&key) {
+            if let Some((_, e)) = list.iter().find(|(mid, _)| (mid - m).norm() <= self.tol) {
+                return Ok(if e.front() == &self.vertices[ia].1 { e.clone() } else { e.inverse() });
+            }
+        }
+        let (va, vb) = (&self.vertices[ia].1, &self.vertices[ib].1);
+        let e = match piece {
+            Piece::Line(..) => builder::line(va, vb),
+            Piece::Arc(..) => builder::circle_arc(va, vb, tpt(m)),
+            Piece::Nurbs(c) => tm::Edge::try_new(va, vb, tm::Curve::NurbsCurve(c.clone())).map_err(|e| e.to_string())?,
+        };
+        self.edges.entry(key).or_default().push((m, e.clone()));
+        Ok(e)
+    }
+
+    fn wire(&mut self, pieces: &[Piece]) -> Result<tm::Wire, String> {
+        let mut wire = tm::Wire::new();
+        for p in pieces {
+            // Zero-length trim curves (coincident corners) carry no edge.
+            let (a, _, b) = p.ends();
+            if (a - b).norm() <= self.tol && !matches!(p, Piece::Nurbs(_)) {
+                continue;
+            }
+            wire.push_back(self.edge(p)?);
+        }
+        Ok(wire)
+    }
 }

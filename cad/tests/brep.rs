@@ -98,3 +98,55 @@ fn drafts_are_unsupported_in_truck_extrusion() {
     let bad = ExtrudeOptions { z_top: -1.0, ..Default::default() };
     assert!(matches!(extrude_to_truck(&washer(), &bad), Err(CadError::InvalidParameter(_))));
 }
+
+/// Model → truck → Model: same faces (count and kinds), a closed truck shell, and the
+/// re-tessellated volume equal to the original's.
+fn round_trip(m: &mesometry_core::Model, name: &str) -> mesometry_core::Model {
+    use mesometry_cad::brep::{model_to_truck, truck_shell_to_model};
+    use truck_modeling::topology::ShellCondition;
+    let shell = model_to_truck(m).unwrap();
+    assert_eq!(shell.len(), m.faces.len());
+    assert_eq!(shell.shell_condition(), ShellCondition::Closed, "{name}");
+    let (back, info) = truck_shell_to_model(&shell, name, 0.05).unwrap();
+    eprintln!("{name}: {:?} → {:?} {info:?}", m.face_kind_counts(), back.face_kind_counts());
+    assert_eq!(back.faces.len(), m.faces.len());
+    assert!(back.mesh.check_closed().is_closed_and_oriented(), "{name}");
+    let (vb, vm) = (back.mesh.volume(), m.mesh.volume());
+    let rel = (vb - vm) / vm;
+    eprintln!("{name}: volume truck {vb:.1} model {vm:.1} rel {rel:.2e}");
+    // Both tessellate the same solid with chords within 0.05 µm of it: the volume error of
+    // each is at most perimeter·tol·h / (area·h) ≲ 2e-4 (see the washer test).
+    assert!(rel.abs() < 5e-4, "{name}: {rel}");
+    back
+}
+
+#[test]
+fn model_to_truck_round_trips_washer_and_gears() {
+    let washer_model = extrude(&washer(), &ExtrudeOptions::default()).unwrap();
+    let back = round_trip(&washer_model, "washer");
+    assert_eq!(back.face_kind_counts(), washer_model.face_kind_counts());
+    let gear = mesometry_cad::liga_gear(&GearParams::default()).unwrap();
+    let back = round_trip(&gear, "gear");
+    assert_eq!(back.face_kind_counts(), gear.face_kind_counts());
+    // Drafted bore and keyway flats: cones and tilted planes meeting along chords.
+    let drafted = GearParams { inner_hub_draft_deg: 0.4, keyway_flat_draft_deg: 0.3, ..Default::default() };
+    let dg = mesometry_cad::liga_gear(&drafted).unwrap();
+    let back = round_trip(&dg, "drafted gear");
+    assert_eq!(back.face_kind_counts(), dg.face_kind_counts());
+}
+
+#[test]
+fn model_to_truck_names_what_truck_cannot_hold() {
+    let ball = mesometry_cad::calibration_ball(&Default::default()).unwrap();
+    match mesometry_cad::brep::model_to_truck(&ball) {
+        Err(CadError::Unsupported(msg)) => assert!(msg.contains("face 0") && msg.contains("Sphere"), "{msg}"),
+        other => panic!("expected Unsupported, got {other:?}"),
+    }
+    // Different drafts at a tangent joint (web-arm fillet on the web ring) leave the
+    // stepped sliver of the model's mesh uncovered by any face: the truck shell is open
+    // there, exactly as the model's faces are.
+    use truck_modeling::topology::ShellCondition;
+    let stepped = GearParams { web_ring_draft_deg: 0.5, ..Default::default() };
+    let shell = mesometry_cad::brep::model_to_truck(&mesometry_cad::liga_gear(&stepped).unwrap()).unwrap();
+    assert_eq!(shell.shell_condition(), ShellCondition::Oriented);
+}
