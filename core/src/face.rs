@@ -90,23 +90,42 @@ impl TrimCurve {
 
     /// Signed crossing count of the ray from `q` towards +u (for winding numbers).
     fn winding_contribution(&self, q: [f64; 2]) -> i32 {
+        let mut w = 0;
+        self.crossings_at(q[1], |x, sign| {
+            if x > q[0] {
+                w += sign;
+            }
+        });
+        w
+    }
+
+    /// Calls `f(u, sign)` for each crossing of the curve with the line v = `v`, with the
+    /// half-open rule of [`TrimLoop::winding_number`] (a curve end on the line is counted
+    /// with the piece above it): `sign` is +1 where the curve runs towards +v. The one
+    /// implementation behind both the point-in-trim test here and the trim grid of
+    /// [`crate::index`], so the two always agree.
+    #[inline]
+    pub(crate) fn crossings_at(&self, v: f64, mut f: impl FnMut(f64, i32)) {
         match *self {
-            TrimCurve::Line { from, to } => crossing(from, to, q),
+            TrimCurve::Line { from: a, to: b } => {
+                if (a[1] <= v) != (b[1] <= v) {
+                    let t = (v - a[1]) / (b[1] - a[1]);
+                    f(a[0] + t * (b[0] - a[0]), if b[1] > a[1] { 1 } else { -1 });
+                }
+            }
             TrimCurve::Arc { center, radius, start_angle, sweep } => {
                 // Split the arc at its extremes in v (θ = π/2 + kπ) into pieces monotone
                 // in v and count each piece with the same half-open rule as a line
-                // segment. An arc end lying on the ray is then counted exactly once
+                // segment. An arc end lying on the line is then counted exactly once
                 // together with the neighbouring curve, as for polygon vertices.
-                let (q_u, q_v) = (q[0], q[1]);
-                if !(q_v >= center[1] - radius && q_v < center[1] + radius) {
-                    return 0; // all of the circle is on one side of the ray (or NaN)
+                if !(v >= center[1] - radius && v < center[1] + radius) {
+                    return; // all of the circle is on one side of the line (or NaN)
                 }
                 let end_angle = start_angle + sweep;
                 let dir = sweep.signum();
                 // Index of the first extreme strictly beyond the start in the sweep direction.
                 let k0 = (start_angle - FRAC_PI_2) / PI;
                 let mut k = if dir > 0.0 { k0.floor() + 1.0 } else { k0.ceil() - 1.0 };
-                let mut w = 0;
                 let mut a = (start_angle, self.start()[1]);
                 // A valid arc sweeps at most 2π, i.e. has at most 3 interior extremes; the
                 // cap only keeps corrupt (huge or NaN) sweeps from looping for long.
@@ -120,14 +139,11 @@ impl TrimCurve {
                     } else {
                         (end_angle, self.end()[1])
                     };
-                    if (a.1 <= q_v) != (b.1 <= q_v) {
+                    if (a.1 <= v) != (b.1 <= v) {
                         // cos θ has one sign on the piece: that of its middle angle.
                         let side = (0.5 * (a.0 + b.0)).cos().signum();
-                        let dv = q_v - center[1];
-                        let x = center[0] + side * (radius * radius - dv * dv).max(0.0).sqrt();
-                        if x > q_u {
-                            w += if b.1 > a.1 { 1 } else { -1 };
-                        }
+                        let dv = v - center[1];
+                        f(center[0] + side * (radius * radius - dv * dv).max(0.0).sqrt(), if b.1 > a.1 { 1 } else { -1 });
                     }
                     if !interior {
                         break;
@@ -135,7 +151,6 @@ impl TrimCurve {
                     a = b;
                     k += dir;
                 }
-                w
             }
         }
     }
@@ -148,19 +163,6 @@ fn angle_in_sweep(a: f64, start: f64, sweep: f64) -> bool {
     }
     let rel = if sweep >= 0.0 { (a - start).rem_euclid(TAU) } else { (start - a).rem_euclid(TAU) };
     rel <= sweep.abs()
-}
-
-/// Crossing number of segment a→b with the ray from q towards +u, half-open in v so a
-/// vertex on the ray is counted once.
-fn crossing(a: [f64; 2], b: [f64; 2], q: [f64; 2]) -> i32 {
-    if (a[1] <= q[1]) != (b[1] <= q[1]) {
-        let t = (q[1] - a[1]) / (b[1] - a[1]);
-        let x = a[0] + t * (b[0] - a[0]);
-        if x > q[0] {
-            return if b[1] > a[1] { 1 } else { -1 };
-        }
-    }
-    0
 }
 
 /// A closed loop of trim curves, each starting where the previous one ends.

@@ -836,51 +836,12 @@ fn curve_bounds(c: &TrimCurve) -> ([f64; 2], [f64; 2]) {
     (lo, hi)
 }
 
-/// Calls `f(x, sign)` for each crossing of the curve with the line v = `y`, with the
-/// half-open rule of [`crate::TrimLoop::winding_number`] (a curve end on the line is
-/// counted with the piece above it): `sign` is +1 where the curve runs towards +v.
-/// The arithmetic is that of the +u ray test in `face.rs`, so a winding number summed
-/// from these crossings equals [`Trim::contains`]'s.
+/// Calls `f(x, sign)` for each crossing of the curve with the line v = `y`: the same
+/// arithmetic as [`Trim::contains`] (one implementation, `TrimCurve::crossings_at`), so a
+/// winding number summed from these crossings equals its answer.
 #[inline]
-fn crossings_h(c: &TrimCurve, y: f64, mut f: impl FnMut(f64, i32)) {
-    match *c {
-        TrimCurve::Line { from: a, to: b } => {
-            if (a[1] <= y) != (b[1] <= y) {
-                let t = (y - a[1]) / (b[1] - a[1]);
-                f(a[0] + t * (b[0] - a[0]), if b[1] > a[1] { 1 } else { -1 });
-            }
-        }
-        TrimCurve::Arc { center, radius, start_angle, sweep } => {
-            if !(y >= center[1] - radius && y < center[1] + radius) {
-                return;
-            }
-            let end_angle = start_angle + sweep;
-            let dir = sweep.signum();
-            let k0 = (start_angle - FRAC_PI_2) / PI;
-            let mut k = if dir > 0.0 { k0.floor() + 1.0 } else { k0.ceil() - 1.0 };
-            let mut a = (start_angle, c.start()[1]);
-            for _ in 0..8 {
-                let th = FRAC_PI_2 + k * PI;
-                let interior = if dir > 0.0 { th < end_angle } else { th > end_angle };
-                let b = if interior {
-                    let top = k.rem_euclid(2.0) == 0.0;
-                    (th, if top { center[1] + radius } else { center[1] - radius })
-                } else {
-                    (end_angle, c.end()[1])
-                };
-                if (a.1 <= y) != (b.1 <= y) {
-                    let side = (0.5 * (a.0 + b.0)).cos().signum();
-                    let dv = y - center[1];
-                    f(center[0] + side * (radius * radius - dv * dv).max(0.0).sqrt(), if b.1 > a.1 { 1 } else { -1 });
-                }
-                if !interior {
-                    break;
-                }
-                a = b;
-                k += dir;
-            }
-        }
-    }
+fn crossings_h(c: &TrimCurve, y: f64, f: impl FnMut(f64, i32)) {
+    c.crossings_at(y, f)
 }
 
 /// Calls `f(y, sign)` for each crossing of the curve with the line u = `x`, half-open in
