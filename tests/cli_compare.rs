@@ -167,3 +167,20 @@ fn simulated_scan_registers_to_the_truth_pose() {
     mesometry_formats::write_cloud(&damaged, &moved, &Default::default()).unwrap();
     check(&damaged, "none", near, "30 % missing, 20 % outliers, 2° / 10 µm start");
 }
+
+/// `compare` on a section stack extracts it first (the extract options apply) and writes
+/// the whole report; `--json` prints its summary.
+#[test]
+fn compare_extracts_a_stack_first() {
+    let d = tempfile::tempdir().unwrap();
+    let (stack, t, out) = (d.path().join("gear"), d.path().join("truth.json"), d.path().join("report"));
+    mesometry_ok(&["simulate", "--part", "liga-gear", "--seed", "8", "--out", s(&stack), "--truth", s(&t)]);
+    let summary = mesometry_ok(&["compare", "--scan", s(&stack), "--threshold", "150", "--subvoxel", "--model", "liga-gear", "--out", s(&out), "--json"]);
+    assert_eq!(summary["registration"]["converged"], true, "{summary}");
+    assert!(summary["registration"]["rms_um"].as_f64().unwrap() < 0.2, "{}", summary["registration"]);
+    for f in ["scan.ply", "voids.json", "report.json", "report.html", "deviations.ply", "features.csv"] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["extraction"]["surface"], "subvoxel");
+}

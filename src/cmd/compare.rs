@@ -149,21 +149,11 @@ pub fn run(args: &CompareArgs, ctx: &Context) -> Result<(), CliError> {
     let (cloud, extraction) = if is_stack(&args.scan) {
         let t = Instant::now();
         let ex = ExtractArgs {
-            stack: args.scan.clone(),
             pixel: args.pixel,
             slice: args.slice,
-            threshold: args.threshold,
             edge: args.edge,
-            iso: None,
             seed: args.seed.clone(),
-            subvoxel: args.subvoxel,
-            out: args.out.join("scan.ply"),
-            voids: Some(args.out.join("voids.json")),
-            average: "cubic".into(),
-            no_shift_correction: false,
-            no_bad_pixels: false,
-            keep_particles: false,
-            json: false,
+            ..ExtractArgs::into_dir(args.scan.clone(), args.threshold, args.subvoxel, &args.out)
         };
         let summary = extract(&ex, ctx)?;
         timings.push(Timing { stage: "extraction".into(), seconds: t.elapsed().as_secs_f64() });

@@ -113,23 +113,7 @@ pub fn run(args: &DemoArgs, ctx: &Context) -> Result<(), CliError> {
     // 2. RESView: threshold 150 with the continuity requirement, sub-voxel surface.
     let t = Instant::now();
     eprintln!("2/4 extracting the surface (threshold 150, seeded, particles removed, sub-voxel)…");
-    let ex = ExtractArgs {
-        stack: stack.clone(),
-        pixel: None,
-        slice: None,
-        threshold: 150,
-        edge: None,
-        iso: None,
-        seed: None,
-        subvoxel: true,
-        out: args.out.join("scan.ply"),
-        voids: Some(args.out.join("voids.json")),
-        average: "cubic".into(),
-        no_shift_correction: false,
-        no_bad_pixels: false,
-        keep_particles: false,
-        json: false,
-    };
+    let ex = ExtractArgs::into_dir(stack.clone(), 150, true, &args.out);
     let extraction = extract(&ex, ctx)?;
     timings.push(Timing { stage: "extraction".into(), seconds: t.elapsed().as_secs_f64() });
     let cloud = read_cloud_with_units(&ex.out, "um")?;

@@ -77,6 +77,30 @@ pub struct ExtractArgs {
     pub json: bool,
 }
 
+impl ExtractArgs {
+    /// The extraction `compare` and `demo` run on a stack: the command-line defaults, the
+    /// cloud written to `dir/scan.ply` and the voids to `dir/voids.json`.
+    pub fn into_dir(stack: PathBuf, threshold: u16, subvoxel: bool, dir: &std::path::Path) -> Self {
+        ExtractArgs {
+            stack,
+            pixel: None,
+            slice: None,
+            threshold,
+            edge: None,
+            iso: None,
+            seed: None,
+            subvoxel,
+            out: dir.join("scan.ply"),
+            voids: Some(dir.join("voids.json")),
+            average: "cubic".into(),
+            no_shift_correction: false,
+            no_bad_pixels: false,
+            keep_particles: false,
+            json: false,
+        }
+    }
+}
+
 /// Runs `mesometry extract`.
 pub fn run(args: &ExtractArgs, ctx: &Context) -> Result<(), CliError> {
     let start = Instant::now();
