@@ -102,6 +102,14 @@ fn compare_refuses_bad_input() {
         assert_eq!(o.status.code(), Some(2), "{a:?}: {}", stderr(&o));
         assert!(!stderr(&o).contains("panicked"), "{a:?}");
     }
+    // A scan with a NaN: exit 2, and the output folder this run would have created is not left behind.
+    let nan = d.path().join("nan.xyz");
+    std::fs::write(&nan, "1 2 nan\n").unwrap();
+    let out = d.path().join("new-report");
+    let o = mesometry(&["compare", "--scan", s(&nan), "--model", "liga-gear", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("line 1"), "{}", stderr(&o));
+    assert!(!out.exists(), "no output folder left behind");
 }
 
 /// A simulated DVI scan of the nominal gear in a random pose (default noise), extracted

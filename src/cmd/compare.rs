@@ -142,9 +142,17 @@ pub fn compare_cloud(
 
 /// Runs `mesometry compare`.
 pub fn run(args: &CompareArgs, ctx: &Context) -> Result<(), CliError> {
-    let start = Instant::now();
     let built = build_or_load(&args.model, &[])?;
-    prepare_out_dir(&args.out)?;
+    let created = prepare_out_dir(&args.out)?;
+    let r = run_into(args, ctx, built);
+    if r.is_err() {
+        remove_if_created_and_empty(&args.out, created);
+    }
+    r
+}
+
+fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart) -> Result<(), CliError> {
+    let start = Instant::now();
     let mut timings = Vec::new();
     let (cloud, extraction) = if is_stack(&args.scan) {
         let t = Instant::now();
@@ -188,13 +196,24 @@ pub fn run(args: &CompareArgs, ctx: &Context) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Creates the output folder (and refuses a path that is a file).
-pub fn prepare_out_dir(dir: &Path) -> Result<(), CliError> {
+/// Creates the output folder (and refuses a path that is a file); true when it did not
+/// exist before.
+pub fn prepare_out_dir(dir: &Path) -> Result<bool, CliError> {
     if dir.exists() && !dir.is_dir() {
         return Err(CliError::Usage(format!("--out {}: exists and is not a folder", dir.display())));
     }
+    let created = !dir.exists();
     std::fs::create_dir_all(dir)
-        .map_err(|e| CliError::Usage(format!("--out {}: cannot create the folder: {e}", dir.display())))
+        .map_err(|e| CliError::Usage(format!("--out {}: cannot create the folder: {e}", dir.display())))?;
+    Ok(created)
+}
+
+/// After a failed run, removes the output folder if this run created it and nothing was
+/// written into it (every file is written atomically, so a failure leaves none behind).
+pub fn remove_if_created_and_empty(dir: &Path, created: bool) {
+    if created {
+        let _ = std::fs::remove_dir(dir); // fails, harmlessly, when not empty
+    }
 }
 
 /// The per-feature deviation table on the terminal.

@@ -1,7 +1,7 @@
 //! `mesometry demo`: the whole pipeline on the paper's gear as built — simulate the DVI
 //! scan of a gear with the deviations of the paper's Tables 3 and 4, extract its surface,
 //! register it onto the nominal gear, and show the measured deviations beside the truth.
-use super::compare::{compare_cloud, prepare_out_dir, print_feature_table};
+use super::compare::{compare_cloud, prepare_out_dir, print_feature_table, remove_if_created_and_empty};
 use super::extract::{extract, ExtractArgs};
 use super::register::{read_cloud_with_units, Init};
 use super::simulate::{Pose, SimulateArgs};
@@ -67,8 +67,16 @@ fn overrides(p: &GearParams) -> Vec<String> {
 
 /// Runs `mesometry demo`.
 pub fn run(args: &DemoArgs, ctx: &Context) -> Result<(), CliError> {
+    let created = prepare_out_dir(&args.out)?;
+    let r = run_into(args, ctx);
+    if r.is_err() {
+        remove_if_created_and_empty(&args.out, created);
+    }
+    r
+}
+
+fn run_into(args: &DemoArgs, ctx: &Context) -> Result<(), CliError> {
     let start = Instant::now();
-    prepare_out_dir(&args.out)?;
     let (as_built, injected) = as_built_gear();
     let stack = args.out.join("stack");
     if stack.exists() {
