@@ -674,6 +674,36 @@ fn clearance(r: f64) -> f64 {
     MIN_CLEARANCE_UM.max(0.5 * r)
 }
 
+/// Rejection sampling of up to `count` non-overlapping spheres with radii in `range`,
+/// centres uniform in the box [lo, hi], each accepted by `accept(centre, radius, gap)`
+/// and at least the clearance gap from the spheres before it; a bounded number of tries.
+/// The one loop behind [`place_voids`] and [`place_particles`].
+fn place_spheres(
+    count: usize,
+    range: (f64, f64),
+    lo: Point3,
+    hi: Point3,
+    rng: &mut impl Rng,
+    accept: impl Fn(&Point3, f64, f64) -> bool,
+) -> Vec<([f64; 3], f64)> {
+    let mut out: Vec<([f64; 3], f64)> = Vec::with_capacity(count);
+    for _ in 0..count.saturating_mul(2000).max(2000) {
+        if out.len() == count {
+            break;
+        }
+        let r = rng.random_range(range.0..=range.1);
+        let c = Point3::new(rng.random_range(lo.x..=hi.x), rng.random_range(lo.y..=hi.y), rng.random_range(lo.z..=hi.z));
+        let gap = clearance(r);
+        if out.iter().any(|(p, rp)| (Point3::from(*p) - c).norm() < r + rp + gap) {
+            continue;
+        }
+        if accept(&c, r, gap) {
+            out.push(([c.x, c.y, c.z], r));
+        }
+    }
+    out
+}
+
 /// Random spherical voids fully inside the part posed by `pose`, each at least
 /// max(5 µm, r/2) clear of the surface and of the others, radii uniform in
 /// `radius_range_um`; centres in the posed frame (ready for [`SimulateOptions::voids`]).
@@ -692,25 +722,11 @@ pub fn place_voids(
     }
     let (q, lo, hi) = posed_query(&model.mesh, pose)?;
     let mut rng = stream_rng(seed, STREAM_VOIDS);
-    let mut out: Vec<VoidSpec> = Vec::with_capacity(count);
-    for _ in 0..count.saturating_mul(2000).max(2000) {
-        if out.len() == count {
-            break;
-        }
-        let r = rng.random_range(radius_range_um.0..=radius_range_um.1);
-        let c = Point3::new(
-            rng.random_range(lo.x..=hi.x),
-            rng.random_range(lo.y..=hi.y),
-            rng.random_range(lo.z..=hi.z),
-        );
-        let gap = clearance(r);
-        if out.iter().any(|v| (Point3::from(v.center_um) - c).norm() < r + v.radius_um + gap) {
-            continue;
-        }
-        if q.contains(&c) && q.distance(&c) >= r + gap {
-            out.push(VoidSpec { center_um: [c.x, c.y, c.z], radius_um: r });
-        }
-    }
+    // Inside the part, clear of its surface.
+    let out = place_spheres(count, radius_range_um, lo, hi, &mut rng, |c, r, gap| q.contains(c) && q.distance(c) >= r + gap)
+        .into_iter()
+        .map(|(center_um, radius_um)| VoidSpec { center_um, radius_um })
+        .collect();
     Ok(out)
 }
 
@@ -734,25 +750,11 @@ pub fn place_particles(
     let grow = Vector3::repeat(2.0 * radius_range_um.1 + clearance(radius_range_um.1));
     let (lo, hi) = (lo - grow, hi + grow);
     let mut rng = stream_rng(seed, STREAM_PARTICLES);
-    let mut out: Vec<ParticleSpec> = Vec::with_capacity(count);
-    for _ in 0..count.saturating_mul(2000).max(2000) {
-        if out.len() == count {
-            break;
-        }
-        let r = rng.random_range(radius_range_um.0..=radius_range_um.1);
-        let c = Point3::new(
-            rng.random_range(lo.x..=hi.x),
-            rng.random_range(lo.y..=hi.y),
-            rng.random_range(lo.z..=hi.z),
-        );
-        let gap = clearance(r);
-        if out.iter().any(|p| (Point3::from(p.center_um) - c).norm() < r + p.radius_um + gap) {
-            continue;
-        }
-        if !q.contains(&c) && q.distance(&c) >= r + gap {
-            out.push(ParticleSpec { center_um: [c.x, c.y, c.z], radius_um: r });
-        }
-    }
+    // In the embedding, clear of the part.
+    let out = place_spheres(count, radius_range_um, lo, hi, &mut rng, |c, r, gap| !q.contains(c) && q.distance(c) >= r + gap)
+        .into_iter()
+        .map(|(center_um, radius_um)| ParticleSpec { center_um, radius_um })
+        .collect();
     Ok(out)
 }
 
