@@ -49,6 +49,14 @@ enum Command {
     /// Register a scan (cloud or stack) onto the nominal model, map the deviations and
     /// write the report (JSON, HTML, error maps, deviations.ply, features.csv).
     Compare(cmd::compare::CompareArgs),
+    /// Least-squares (Gaussian) fit of one geometric element — plane, line, circle, sphere,
+    /// cylinder or cone — to a point cloud (XYZ, PLY, NIST .ds), with its form error.
+    Fit(cmd::fit::FitArgs),
+    /// Calibrate the instrument from a scan of a ball of known diameter: diameter overall
+    /// and along x, y, z, form error, and the per-axis scale factors that correct it.
+    Calibrate(cmd::calibrate::CalibrateArgs),
+    /// List the analyses and model importers: built in, and loaded with --plugin PATH.
+    Plugins(cmd::plugins::PluginsArgs),
 }
 
 fn main() -> ExitCode {
@@ -62,6 +70,9 @@ fn main() -> ExitCode {
         Command::Extract(args) => cmd::extract::run(&args, &ctx),
         Command::Register(args) => cmd::register::run(&args, &ctx),
         Command::Compare(args) => cmd::compare::run(&args, &ctx),
+        Command::Fit(args) => cmd::fit::run(&args, &ctx),
+        Command::Calibrate(args) => cmd::calibrate::run(&args, &ctx),
+        Command::Plugins(args) => cmd::plugins::run(&args, &ctx),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -80,6 +80,7 @@ pub fn calibration_ball(p: &BallParams) -> Result<Model, CadError> {
             .with_nominal("radius", r, "um")],
         mesh,
         chordal_tolerance: p.chordal_tolerance,
+        analyses: ["calibration", "defects"].map(String::from).to_vec(),
     };
     model.validate()?;
     Ok(model)

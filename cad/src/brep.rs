@@ -274,7 +274,7 @@ pub fn truck_shell_to_model(shell: &tm::Shell, name: &str, chordal_tolerance: f6
     }
     // Faces share their boundary polylines: welding at 1e-9 of the size closes the mesh.
     mesh.weld(1e-9 * scale);
-    let model = Model { name: name.into(), units: Units::Micrometre, faces, features: Vec::new(), mesh, chordal_tolerance };
+    let model = Model { name: name.into(), units: Units::Micrometre, faces, features: Vec::new(), mesh, chordal_tolerance, analyses: Vec::new() };
     model.validate()?;
     Ok((model, info))
 }

@@ -713,6 +713,7 @@ pub fn extrude_with_info(profile: &Profile, opts: &ExtrudeOptions) -> Result<(Mo
         features,
         mesh,
         chordal_tolerance: tol,
+        analyses: Vec::new(),
     };
     model.validate()?;
     let mut edge_faces = Vec::with_capacity(profile.loops.len());

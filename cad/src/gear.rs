@@ -655,6 +655,7 @@ pub fn liga_gear(p: &GearParams) -> Result<Model, CadError> {
         bottom_feature: Some("bottom".into()),
     };
     let mut model = extrude(&profile, &opts)?;
+    model.analyses = ["gear", "sidewall", "defects"].map(String::from).to_vec();
     let nom = |name: &str, value: f64, unit: &str| Nominal { name: name.into(), value, unit: unit.into() };
     for f in &mut model.features {
         let letter = TABLE2_FEATURES.iter().find(|(n, _)| *n == f.name).map(|(_, l)| l.to_string());

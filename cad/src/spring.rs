@@ -355,6 +355,7 @@ pub fn helical_spring(p: &SpringParams) -> Result<Model, CadError> {
         features,
         mesh,
         chordal_tolerance: p.chordal_tolerance,
+        analyses: Vec::new(),
     };
     model.validate()?;
     Ok(model)

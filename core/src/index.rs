@@ -91,7 +91,7 @@ const SEEN_FACES: usize = 32;
 /// };
 /// let face = Face::new(plane, false, Trim::Rect { u: [0., 10.], v: [0., 10.] }, None);
 /// let model = Model { name: "square".into(), units: Default::default(), faces: vec![face],
-///                     features: vec![], mesh, chordal_tolerance: 0.0 };
+///                     features: vec![], mesh, chordal_tolerance: 0.0, analyses: vec![] };
 /// let index = ModelIndex::new(&model).unwrap();
 /// // Above the face: the foot point is straight below.
 /// let c = index.closest(&Point3::new(3.0, 4.0, 2.0), f64::INFINITY).unwrap();

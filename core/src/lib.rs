@@ -10,10 +10,12 @@
 //! surface.
 #![warn(missing_docs)]
 
+pub mod analysis;
 pub mod cloud;
 pub mod deviation;
 pub mod error;
 pub mod face;
+pub mod fit;
 pub mod index;
 pub mod mesh;
 pub mod model;

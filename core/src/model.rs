@@ -120,6 +120,10 @@ pub struct Model {
     /// Chordal tolerance the tessellation was made with (µm).
     #[serde(default)]
     pub chordal_tolerance: f64,
+    /// Analyses (plugin names) the model asks for: `compare` runs them by default
+    /// (`gear`, `sidewall`, `defects` for the LIGA gear; `calibration` for the ball).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub analyses: Vec<String>,
 }
 
 impl Model {

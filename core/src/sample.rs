@@ -41,7 +41,7 @@ impl Default for SampleOptions {
 /// };
 /// let face = Face::new(plane, false, Trim::Rect { u: [0., 10.], v: [0., 10.] }, None);
 /// let model = Model { name: "square".into(), units: Default::default(), faces: vec![face],
-///                     features: vec![], mesh, chordal_tolerance: 0.0 };
+///                     features: vec![], mesh, chordal_tolerance: 0.0, analyses: vec![] };
 /// let cloud = sample_surface(&model, &SampleOptions { spacing: 1.0, face_ids: false }).unwrap();
 /// assert_eq!(cloud.len(), 100);
 /// assert!(cloud.points.iter().all(|p| p.z == 0.0));

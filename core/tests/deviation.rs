@@ -47,6 +47,7 @@ fn box_model() -> Model {
         ],
         mesh: TriMesh::default(),
         chordal_tolerance: 0.0,
+        analyses: Vec::new(),
     }
 }
 

@@ -76,7 +76,7 @@ fn box_model() -> Model {
     mesh.weld(1e-9);
     assert!(mesh.check_closed().is_closed_and_oriented());
     assert!((mesh.volume() - A * B * C).abs() < 1e-9);
-    Model { name: "box".into(), units: Default::default(), faces, features: vec![], mesh, chordal_tolerance: 0.0 }
+    Model { name: "box".into(), units: Default::default(), faces, features: vec![], mesh, chordal_tolerance: 0.0, analyses: Vec::new() }
 }
 
 fn clamp_box(p: &Point3) -> Point3 {
@@ -246,6 +246,7 @@ fn cylinder_model_with(strips: usize, height: f64) -> Model {
         mesh,
         // Sagitta of a chord spanning 2π/n.
         chordal_tolerance: R * (1.0 - (PI / n as f64).cos()),
+        analyses: Vec::new(),
     }
 }
 

@@ -93,7 +93,7 @@ fn prism(profile: &[[f64; 2]], h: f64) -> Model {
         faces.push(planar_face(&quad, out, id, &mut mesh, id));
         features.push(Feature::new(format!("side {k}"), None));
     }
-    let m = Model { name: "prism".into(), units: Default::default(), faces, features, mesh, chordal_tolerance: 0.0 };
+    let m = Model { name: "prism".into(), units: Default::default(), faces, features, mesh, chordal_tolerance: 0.0, analyses: Vec::new() };
     m.validate().unwrap();
     m
 }
@@ -358,7 +358,7 @@ fn d_disk(r: f64, a: f64, h: f64) -> Model {
         Face::new(cyl, false, Trim::Rect { u: [th0, th1], v: [0.0, h] }, Some(FeatureId(3))),
     ];
     let features = ["bottom", "top", "flat", "round"].iter().map(|n| Feature::new(*n, None)).collect();
-    let m = Model { name: "d-disk".into(), units: Default::default(), faces, features, mesh, chordal_tolerance: 0.0 };
+    let m = Model { name: "d-disk".into(), units: Default::default(), faces, features, mesh, chordal_tolerance: 0.0, analyses: Vec::new() };
     m.validate().unwrap();
     m
 }

@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 // ---------------------------------------------------------------- test meshes
 
 fn model(mesh: TriMesh, name: &str) -> Model {
-    Model { name: name.into(), units: Units::Micrometre, faces: vec![], features: vec![], mesh, chordal_tolerance: 0.0 }
+    Model { name: name.into(), units: Units::Micrometre, faces: vec![], features: vec![], mesh, chordal_tolerance: 0.0, analyses: Vec::new() }
 }
 
 /// Closed outward box [lo, hi].

@@ -117,7 +117,7 @@ pub fn read_model_json(path: impl AsRef<Path>) -> Result<Model> {
 /// ```
 /// use mesometry_core::{Model, TriMesh, Units};
 /// let m = Model { name: "blank".into(), units: Units::Millimetre, faces: vec![], features: vec![],
-///                 mesh: TriMesh::default(), chordal_tolerance: 0.5 };
+///                 mesh: TriMesh::default(), chordal_tolerance: 0.5, analyses: vec![] };
 /// let dir = tempfile::tempdir().unwrap();
 /// let p = dir.path().join("m.json");
 /// mesometry_formats::write_model_json(&p, &m).unwrap();

@@ -334,7 +334,7 @@ fn hand_built_model() -> Model {
         triangles: vec![[0, 1, 2], [2, 1, 0]],
         face_ids: vec![0, 5],
     };
-    Model { name: "hand-built".into(), units: Units::Millimetre, faces, features, mesh, chordal_tolerance: 0.05 }
+    Model { name: "hand-built".into(), units: Units::Millimetre, faces, features, mesh, chordal_tolerance: 0.05, analyses: vec!["gear".into(), "sidewall".into()] }
 }
 
 #[test]

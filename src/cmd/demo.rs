@@ -212,6 +212,7 @@ fn run_into(args: &DemoArgs, ctx: &Context) -> Result<(), CliError> {
         source: Some("demo".into()),
         rows,
         notes,
+        figures: Vec::new(),
     });
     report.timings.push(Timing { stage: "truth comparison".into(), seconds: t.elapsed().as_secs_f64() });
     report.timings.push(Timing { stage: "total".into(), seconds: start.elapsed().as_secs_f64() });

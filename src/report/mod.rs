@@ -31,12 +31,14 @@ use mesometry_core::PointCloud;
 use mesometry_formats::atomic::write_atomically;
 use mesometry_formats::FormatError;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 pub use errormap::ColourScale;
+#[allow(unused_imports)]
+pub use mesometry_core::analysis::{Figure, ReportRow, ReportSection};
 
 /// What was compared.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -79,47 +81,6 @@ pub struct RegistrationSummary {
     pub uncertainty: TransformUncertainty,
     /// Wall time of the registration (s).
     pub seconds: f64,
-}
-
-/// One row of a report section: a measured quantity beside its nominal value.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ReportRow {
-    /// What is measured (`outer hub radius`).
-    pub name: String,
-    /// Nominal (as-drawn) value.
-    #[serde(default)]
-    pub nominal: Option<f64>,
-    /// Measured (as-built) value.
-    #[serde(default)]
-    pub measured: Option<f64>,
-    /// Measured − nominal.
-    #[serde(default)]
-    pub deviation: Option<f64>,
-    /// Standard uncertainty of the measured value (1σ).
-    #[serde(default)]
-    pub uncertainty: Option<f64>,
-    /// Unit of the values (`um`, `deg`, `count`).
-    pub unit: String,
-    /// A reference (true) value when one is known — the injected truth of a simulation,
-    /// a calibrated artefact's certificate value.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub reference: Option<f64>,
-}
-
-/// A titled table of results from one analysis.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ReportSection {
-    /// Title (`Gear dimensions (Table 3)`).
-    pub title: String,
-    /// The analysis (plugin) that made it, if any.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub source: Option<String>,
-    /// The rows.
-    #[serde(default)]
-    pub rows: Vec<ReportRow>,
-    /// Remarks: method, warnings, conventions.
-    #[serde(default)]
-    pub notes: Vec<String>,
 }
 
 /// Wall time of one stage of the comparison.

@@ -42,6 +42,7 @@ fn box_model() -> Model {
         ],
         mesh: TriMesh::default(),
         chordal_tolerance: 0.0,
+        analyses: Vec::new(),
     }
 }
 
@@ -118,6 +119,7 @@ fn report_for(model: &Model, corr: &[Option<Correspondence>]) -> CompareReport {
                 reference: Some(111.0),
             }],
             notes: vec!["injected: thickness +11 µm".into()],
+            figures: Vec::new(),
         }],
         timings: vec![Timing { stage: "register".into(), seconds: 0.125 }],
     }

@@ -56,7 +56,7 @@
 //! let q = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
 //! let triangles = q.iter().flat_map(|f| [[f[0], f[1], f[2]], [f[0], f[2], f[3]]]).collect();
 //! let mesh = TriMesh { vertices, triangles, face_ids: vec![0; 12] };
-//! let model = Model { name: "cube".into(), units: Units::Micrometre, faces: vec![], features: vec![], mesh, chordal_tolerance: 0.0 };
+//! let model = Model { name: "cube".into(), units: Units::Micrometre, faces: vec![], features: vec![], mesh, chordal_tolerance: 0.0, analyses: vec![] };
 //! let sim = Simulator::try_new(&model, &SimulateOptions::default()).unwrap();
 //! let [nx, ny, nz] = sim.dims();
 //! assert_eq!(nx, ((20.0 + 2.0 * 10.0) / 1.77f64).ceil() as usize);
@@ -634,7 +634,7 @@ const STREAM_PARTICLES: u64 = u64::MAX - 2;
 /// ```
 /// use mesometry_core::simulate::random_pose;
 /// use mesometry_core::{Model, TriMesh, Units};
-/// let model = Model { name: "empty".into(), units: Units::Micrometre, faces: vec![], features: vec![], mesh: TriMesh::default(), chordal_tolerance: 0.0 };
+/// let model = Model { name: "empty".into(), units: Units::Micrometre, faces: vec![], features: vec![], mesh: TriMesh::default(), chordal_tolerance: 0.0, analyses: vec![] };
 /// let a = random_pose(&model, 7);
 /// assert_eq!(a, random_pose(&model, 7));
 /// assert!((a.rotation.quaternion().norm() - 1.0).abs() < 1e-12);

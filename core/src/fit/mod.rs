@@ -1,0 +1,1 @@
+//! Least-squares (Gaussian, orthogonal-distance) fits of geometric elements.

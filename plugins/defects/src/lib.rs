@@ -1,0 +1,1 @@
+//! The `defects` analysis (under construction).

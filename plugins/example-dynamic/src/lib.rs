@@ -1,0 +1,1 @@
+//! Example dynamic plugin (under construction).

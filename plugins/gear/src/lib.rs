@@ -1,0 +1,1 @@
+//! The `gear` analysis (under construction).

@@ -1,0 +1,1 @@
+//! The `sidewall` analysis (under construction).
