@@ -4,6 +4,7 @@
 //! flags (clap), calls plain library functions, and turns errors into a message naming the
 //! file and position, with exit code 2 for bad input and 1 for internal failures.
 mod cmd;
+mod dynamic;
 mod error;
 mod output;
 mod report;

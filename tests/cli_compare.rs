@@ -54,9 +54,8 @@ fn demo_reproduces_the_injected_deviations() {
     let dir = d.path().join("demo");
     let o = mesometry(&["demo", "--out", s(&dir), "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let text = String::from_utf8_lossy(&o.stdout);
-    let json_start = text.find("\n{").map(|i| i + 1).unwrap_or(0);
-    let summary: serde_json::Value = serde_json::from_str(&text[json_start..]).expect("summary JSON after the tables");
+    // --json: one JSON object on stdout and nothing else.
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).expect("stdout is one JSON object");
     assert_eq!(summary["registration"]["converged"], true, "{}", summary["registration"]);
     for f in ["report.json", "report.html", "errormap-top.png", "errormap-side.png", "errormap-iso.png", "deviations.ply", "features.csv", "truth.json", "scan.ply", "voids.json"] {
         assert!(dir.join(f).exists(), "{f} missing");
@@ -74,12 +73,61 @@ fn demo_reproduces_the_injected_deviations() {
         checked += 1;
     }
     assert!(checked >= 8, "{checked} features compared");
+    check_tables_3_and_4(&report);
     let extraction = &report["extraction"];
     assert_eq!(extraction["voids"].as_array().unwrap().len(), 1);
     assert_eq!(extraction["removed_components"].as_array().unwrap().len(), 3);
     // deviations.ply reopens with one deviation per point.
     let ply = mesometry_formats::read_cloud(dir.join("deviations.ply"), &Default::default()).unwrap();
     assert_eq!(ply.scalar("deviation").unwrap().len(), ply.len());
+}
+
+/// The paper's Tables 3 and 4 from the gear and sidewall analyses, against the injected
+/// truth: radii within 0.2 µm, thickness within 0.3 µm, sidewall angles within 0.05°, the
+/// shifted tooth found with its pitch deviation, and every truth within ±3 reported
+/// standard uncertainties.
+fn check_tables_3_and_4(report: &serde_json::Value) {
+    let sections = report["sections"].as_array().unwrap();
+    let section = |source: &str| {
+        sections.iter().find(|s| s["source"] == source).unwrap_or_else(|| {
+            panic!("no {source} section; analysis errors: {}", report["analysis_errors"])
+        })
+    };
+    let row = |s: &serde_json::Value, name: &str| -> (f64, f64, f64) {
+        let r = s["rows"].as_array().unwrap().iter().find(|r| r["name"] == name).unwrap_or_else(|| panic!("no row {name}"));
+        let m = r["measured"].as_f64().unwrap();
+        let t = r["reference"].as_f64().unwrap_or_else(|| panic!("{name}: no truth attached"));
+        let u = r["uncertainty"].as_f64().unwrap_or_else(|| panic!("{name}: no uncertainty"));
+        eprintln!("{name}: measured {m:.4} truth {t:.4} error {:+.4} u {u:.4}", m - t);
+        assert!((m - t).abs() <= 3.0 * u, "{name}: truth {t} outside measured {m} ± 3·{u}");
+        (m, t, u)
+    };
+    let gear = section("gear");
+    for name in ["inner hub radius", "outer hub radius", "web circle radius", "addendum circle radius"] {
+        let (m, t, _) = row(gear, name);
+        assert!((m - t).abs() < 0.2, "{name}: {m} vs truth {t}");
+    }
+    let (m, t, _) = row(gear, "gear thickness");
+    assert!((m - t).abs() < 0.3, "thickness {m} vs truth {t}");
+    // The shifted tooth: found where it was injected; its pitch deviation is the shift
+    // (2 µm) to within the flank-position noise of a sub-voxel scan (~0.1 voxel per flank
+    // position, two flanks per pitch: 0.3 µm is generous for a mean over a flank's points).
+    let tooth_row = gear["rows"].as_array().unwrap().iter().find(|r| r["name"] == "worst pitch deviation tooth").expect("tooth row");
+    let (tooth, t_tooth) = (tooth_row["measured"].as_f64().unwrap(), tooth_row["reference"].as_f64().unwrap());
+    assert_eq!(tooth, t_tooth, "shifted tooth");
+    let (fpt, t_fpt, _) = row(gear, "single pitch deviation fpt");
+    assert!((fpt.abs() - t_fpt.abs()).abs() < 0.3, "f_pt {fpt} vs injected shift {t_fpt}");
+    let sidewall = section("sidewall");
+    for name in [
+        "inner hub sidewall angle",
+        "outer hub sidewall angle",
+        "web ring sidewall angle",
+        "web arm sidewall angle",
+        "keyway flat sidewall angle",
+    ] {
+        let (m, t, _) = row(sidewall, name);
+        assert!((m - t).abs() < 0.05, "{name}: {m}° vs truth {t}°");
+    }
 }
 
 /// compare on a cloud that is not there, a model that is not there, an output that is a

@@ -125,6 +125,19 @@ pub struct GearParams {
     pub addendum_draft_deg: f64,
     /// Chordal tolerance of the tessellation (µm).
     pub chordal_tolerance: f64,
+    /// The tooth rotated by [`GearParams::tooth_shift_um`] (an injected single-pitch error),
+    /// by tooth *number*: tooth 0 is the tooth whose centre line is nearest the +x axis
+    /// (angle nearest 0 in (−π, π], ties as [`f64::round`]), numbers increase
+    /// counter-clockwise — see [`GearParams::tooth_centre_angle`]. The same numbering is
+    /// used by the `gear` analysis. Must be below `teeth`.
+    pub shifted_tooth: usize,
+    /// Rigid rotation of tooth [`GearParams::shifted_tooth`] about the gear axis, as the
+    /// arc length it moves along the pitch circle (µm; positive = counter-clockwise): the
+    /// tooth turns by `tooth_shift_um / pitch_radius` radians, its flanks and tip with
+    /// it, and the root facets on either side stretch or shrink (staying chords of the
+    /// root circle) so the outline stays closed. |shift| must stay below a quarter of the
+    /// tooth space on the pitch circle (`(π·m/2 + backlash)/4`). 0 = the nominal gear.
+    pub tooth_shift_um: f64,
 }
 
 impl Default for GearParams {
@@ -163,6 +176,8 @@ impl Default for GearParams {
             gear_profile_draft_deg: 0.0,
             addendum_draft_deg: 0.0,
             chordal_tolerance: 0.05,
+            shifted_tooth: 0,
+            tooth_shift_um: 0.0,
         }
     }
 }
@@ -181,6 +196,83 @@ impl GearParams {
     /// Nominal tooth thickness at the pitch circle, `π·m/2 − backlash` (arc length, µm).
     pub fn pitch_tooth_thickness(&self) -> f64 {
         PI * self.module / 2.0 - self.backlash
+    }
+
+    /// Angle (radians, from +x, counter-clockwise) of the centre line of tooth `number`,
+    /// numbered as the `gear` analysis numbers teeth: tooth 0 is the tooth whose centre
+    /// line is nearest the +x axis, numbers increase counter-clockwise. With the pitch
+    /// angle `τ = 2π/z` the centres are `tooth_phase_deg + j·τ`; tooth 0 is at the phase
+    /// reduced to `[−τ/2, τ/2]` (`φ − τ·round(φ/τ)`), tooth n at that plus `n·τ`.
+    ///
+    /// # Example
+    /// ```
+    /// use mesometry_cad::gear::GearParams;
+    /// let p = GearParams { tooth_phase_deg: 4.0, ..Default::default() }; // pitch angle 5.8°
+    /// let tau = std::f64::consts::TAU / 62.0;
+    /// assert!((p.tooth_centre_angle(0) - (4f64.to_radians() - tau)).abs() < 1e-12);
+    /// assert!((p.tooth_centre_angle(1) - 4f64.to_radians()).abs() < 1e-12);
+    /// ```
+    pub fn tooth_centre_angle(&self, number: usize) -> f64 {
+        let tau = TAU / self.teeth as f64;
+        let phase = self.tooth_phase_deg.to_radians();
+        phase - tau * (phase / tau).round() + tau * number as f64
+    }
+
+    /// Radial runout F_r (µm) that [`GearParams::tooth_shift_um`] alone causes, for a ball
+    /// that touches the nominal flanks on the pitch circle, exact for ideal involute
+    /// flanks (the truth the `gear` analysis's runout row is checked against). A point at
+    /// distance L along a base-circle tangent from its tangent point lies L − r_b·t from
+    /// the involute of roll angle t on that tangent; a ball between the left flank of the
+    /// tooth at 0 (turned by δ_L) and the right flank of the tooth at τ (turned by δ_R) thus
+    /// has its centre on the bisector with `L − r_b·atan(L/r_b) = ρ + r_b·(ψ_b − τ/2 +
+    /// (δ_L − δ_R)/2)`, R = √(L² + r_b²), ρ = L₀ − r_b·tan α the ball radius and
+    /// L₀ = r_b·tan(τ/2 − ψ_b + tan α) its nominal centre. The shifted tooth opens the space
+    /// on one side and closes the other: F_r = R(δ_L = δ) − R(δ_R = δ) for δ > 0.
+    ///
+    /// # Example
+    /// ```
+    /// use mesometry_cad::gear::GearParams;
+    /// let p = GearParams { tooth_shift_um: 3.0, ..Default::default() };
+    /// let fr = p.shifted_tooth_runout();
+    /// // First order: r_b·(δ/r_p)/sin α_C with α_C the pressure angle at the ball centre.
+    /// assert!(fr > 7.6 && fr < 7.8, "{fr}");
+    /// assert_eq!(GearParams::default().shifted_tooth_runout(), 0.0);
+    /// ```
+    pub fn shifted_tooth_runout(&self) -> f64 {
+        if self.tooth_shift_um == 0.0 {
+            return 0.0;
+        }
+        let (rb, rp) = (self.base_radius(), self.pitch_radius());
+        let alpha = self.pressure_angle_deg.to_radians();
+        let tau = TAU / self.teeth as f64;
+        let psi_b = self.base_half_angle();
+        let l0 = rb * (tau / 2.0 - psi_b + alpha.tan()).tan();
+        let rho = l0 - rb * alpha.tan();
+        let f = |l: f64| l - rb * (l / rb).atan();
+        let centre_radius = |dl: f64, dr: f64| {
+            let target = rho + rb * (psi_b - tau / 2.0 + (dl - dr) / 2.0);
+            let (mut a, mut b) = (0.0, 10.0 * l0);
+            for _ in 0..200 {
+                let m = 0.5 * (a + b);
+                if f(m) < target {
+                    a = m;
+                } else {
+                    b = m;
+                }
+            }
+            (0.5 * (a + b)).hypot(rb)
+        };
+        let d = self.tooth_shift_um.abs() / rp;
+        centre_radius(d, 0.0) - centre_radius(0.0, d)
+    }
+
+    /// The index `j` of the loop that draws tooth centres at `tooth_phase_deg + j·τ` for
+    /// tooth number `number` ([`GearParams::tooth_centre_angle`]).
+    fn tooth_loop_index(&self, number: usize) -> usize {
+        let z = self.teeth as i64;
+        let tau = TAU / self.teeth as f64;
+        let k = (self.tooth_phase_deg.to_radians() / tau).round() as i64;
+        (number as i64 - k).rem_euclid(z) as usize
     }
 
     /// Half the angular tooth thickness at the base circle, `ψ_b = s/(2 r_p) + inv α`.
@@ -287,6 +379,21 @@ impl GearParams {
         }
         if self.web_arms == 0 {
             return bad("web_arms must be ≥ 1".into());
+        }
+        if self.shifted_tooth >= self.teeth {
+            return bad(format!("shifted_tooth = {} must be below teeth = {}", self.shifted_tooth, self.teeth));
+        }
+        let space = PI * self.module / 2.0 + self.backlash;
+        if !(self.tooth_shift_um.is_finite() && self.tooth_shift_um.abs() < space / 4.0) {
+            return bad(format!(
+                "tooth_shift_um = {} must be finite and below a quarter of the tooth space ({:.4} µm)",
+                self.tooth_shift_um,
+                space / 4.0
+            ));
+        }
+        let root_gap = pitch_half * 2.0 - 2.0 * self.half_tooth_angle(self.root_radius.max(self.base_radius()));
+        if self.tooth_shift_um.abs() / self.pitch_radius() >= root_gap {
+            return bad(format!("tooth_shift_um = {} closes a root gap", self.tooth_shift_um));
         }
         // The windows must keep a positive arc on both the hub and the ring once the
         // fillets are in: checked on the window geometry itself.
@@ -499,18 +606,38 @@ fn outer_loop(p: &GearParams) -> ProfileLoop {
     let root = chords(p.root_radius, [root_r[0], -root_r[1]], rot(root_r, pitch), p.root_facets);
     let phase = p.tooth_phase_deg.to_radians();
     let (gp, ad) = (p.gear_profile_draft_deg, p.addendum_draft_deg);
+    // The injected tooth shift: loop index of the shifted tooth and its rotation.
+    let shifted = p.tooth_loop_index(p.shifted_tooth);
+    let shift = p.tooth_shift_um / p.pitch_radius();
+    let shift_of = |j: usize| if j == shifted { shift } else { 0.0 };
     let mut edges = Vec::new();
     for j in 0..p.teeth {
         let a = phase + pitch * j as f64;
-        let mut push = |segs: &[ProfileSegment], feature: &str, draft: f64| {
+        let (own, next) = (shift_of(j), shift_of((j + 1) % p.teeth));
+        let mut push = |segs: &[ProfileSegment], feature: &str, draft: f64, a: f64| {
             for s in segs {
                 edges.push(ProfileEdge::new(rotate_segment(s, a), Some(feature)).with_draft(draft));
             }
         };
-        push(&right, "gear profile", gp);
-        push(&tip, "addendum circle", ad);
-        push(&left, "gear profile", gp);
-        push(&root, "gear profile", gp);
+        // Unshifted teeth take the original path, so that shift 0 is bit-identical.
+        if own == 0.0 {
+            push(&right, "gear profile", gp, a);
+            push(&tip, "addendum circle", ad, a);
+            push(&left, "gear profile", gp, a);
+        } else {
+            push(&right, "gear profile", gp, a + own);
+            push(&tip, "addendum circle", ad, a + own);
+            push(&left, "gear profile", gp, a + own);
+        }
+        if own == 0.0 && next == 0.0 {
+            push(&root, "gear profile", gp, a);
+        } else {
+            // The root after a shifted tooth (or before one) runs from this tooth's left
+            // flank foot to the next tooth's right flank foot, both where they now are.
+            let from = rot([root_r[0], -root_r[1]], own);
+            let to = rot(root_r, pitch + next);
+            push(&chords(p.root_radius, from, to, p.root_facets), "gear profile", gp, a);
+        }
     }
     ProfileLoop { edges }
 }

@@ -411,3 +411,80 @@ fn bad_parameters_are_typed_errors() {
     let p = GearParams { flank: FlankKind::Spline, gear_profile_draft_deg: 0.5, ..d };
     assert!(matches!(liga_gear(&p), Err(CadError::Unsupported(_))));
 }
+
+/// The injected single-pitch error: tooth `shifted_tooth` (numbered from the tooth whose
+/// centre is nearest +x, counter-clockwise) turns rigidly by `tooth_shift_um / r_p`.
+#[test]
+fn shifted_tooth_is_the_nominal_tooth_rotated_and_the_mesh_stays_closed() {
+    let tau = TAU / 62.0;
+    // Phase 4° > τ/2 = 2.9°: tooth number 0 is then the loop's tooth 61 (centre at
+    // 4° − τ), which exercises the numbering convention.
+    for (phase, number, shift) in [(0.0, 7usize, 3.0), (4.0, 0, -2.5), (4.0, 61, 1.0)] {
+        let nominal = GearParams { tooth_phase_deg: phase, ..Default::default() };
+        let shifted = GearParams { shifted_tooth: number, tooth_shift_um: shift, ..nominal };
+        let (pn, ps) = (gear_profile(&nominal).unwrap(), gear_profile(&shifted).unwrap());
+        let (en, es) = (&pn.loops[0].edges, &ps.loops[0].edges);
+        assert_eq!(en.len(), es.len());
+        let centre = nominal.tooth_centre_angle(number);
+        let delta = shift / nominal.pitch_radius();
+        // Independent of the numbering code: the centre of tooth 0 is the multiple of τ
+        // offset by the phase that is nearest 0.
+        let c0 = nominal.tooth_centre_angle(0);
+        assert!(c0.abs() <= tau / 2.0 + 1e-12 && ((c0 - phase.to_radians()) / tau).fract().abs() < 1e-9);
+        let (mut moved, mut roots_changed) = (0, 0);
+        let ang = |q: [f64; 2]| q[1].atan2(q[0]);
+        let wrap = |a: f64| (a + PI).rem_euclid(TAU) - PI;
+        for (a, b) in en.iter().zip(es) {
+            let (ProfileSegment::Line { from: f0, to: t0 }, ProfileSegment::Line { from: f1, to: t1 }) =
+                (&a.segment, &b.segment)
+            else {
+                panic!("facets are lines")
+            };
+            let mid = [(f0[0] + t0[0]) / 2.0, (f0[1] + t0[1]) / 2.0];
+            let r = |q: &[f64; 2]| q[0].hypot(q[1]);
+            let on_root = (r(f0) - nominal.root_radius).abs() < 1e-9 && (r(t0) - nominal.root_radius).abs() < 1e-9;
+            let in_tooth = wrap(ang(mid) - centre).abs() < tau / 2.0;
+            if in_tooth && !on_root {
+                // Flank or tip of the shifted tooth: the nominal vertices rotated by δ.
+                moved += 1;
+                let rot = |q: &[f64; 2]| {
+                    let (s, c) = delta.sin_cos();
+                    [c * q[0] - s * q[1], s * q[0] + c * q[1]]
+                };
+                for (n, s) in [(f0, f1), (t0, t1)] {
+                    let e = rot(n);
+                    // A few trig evaluations on ~330 µm coordinates: ~1e-13 µm.
+                    assert!((e[0] - s[0]).hypot(e[1] - s[1]) < 1e-9, "{n:?} → {s:?}, expected {e:?}");
+                }
+            } else if a.segment != b.segment {
+                // Only the root facets next to the tooth may change; they stay on the root circle.
+                assert!(on_root, "edge at angle {} changed", ang(mid));
+                assert!((r(f1) - nominal.root_radius).abs() < 1e-9 && (r(t1) - nominal.root_radius).abs() < 1e-9);
+                roots_changed += 1;
+            }
+        }
+        assert_eq!(moved, 2 * 13 + 1, "phase {phase}, tooth {number}");
+        assert_eq!(roots_changed, 2 * 2, "both roots next to the tooth, 2 facets each");
+        let m = liga_gear(&shifted).unwrap();
+        let check = m.mesh.check_closed();
+        assert!(check.is_closed_and_oriented(), "{check:?}");
+        // The volume is unchanged: a rigid rotation of the tooth, the roots remain chords.
+        let vn = liga_gear(&nominal).unwrap().mesh.volume();
+        assert!((m.mesh.volume() - vn).abs() / vn < 1e-6);
+    }
+    // Default shift 0: bit-identical to the nominal gear whatever shifted_tooth says.
+    let a = liga_gear(&GearParams::default()).unwrap();
+    let b = liga_gear(&GearParams { shifted_tooth: 5, ..Default::default() }).unwrap();
+    assert_eq!(a, b);
+    // Validation: a shift of a quarter tooth space or a tooth number beyond the count.
+    let d = GearParams::default();
+    let quarter = (PI * d.module / 2.0 + d.backlash) / 4.0;
+    for p in [
+        GearParams { tooth_shift_um: quarter, ..d },
+        GearParams { tooth_shift_um: -quarter * 1.01, ..d },
+        GearParams { tooth_shift_um: f64::NAN, ..d },
+        GearParams { shifted_tooth: 62, tooth_shift_um: 1.0, ..d },
+    ] {
+        assert!(matches!(liga_gear(&p), Err(CadError::InvalidParameter(_))), "{p:?}");
+    }
+}

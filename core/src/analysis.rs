@@ -182,6 +182,14 @@ pub struct AnalysisContext<'a> {
     pub volume: Option<VolumeFindings<'a>>,
     /// Options given to the analysis on the command line (`--plugin-option gear.key=value`).
     pub options: &'a BTreeMap<String, String>,
+    /// Standard uncertainty (1σ, µm) of the instrument's surface position along the normal
+    /// (type B: the edge-threshold bias of a volume scan, a scanner's probing error) —
+    /// systematic, so not reduced by averaging many points of a face. The edge bias of a
+    /// volume scan depends on a surface's orientation to the voxel grid, so analyses take
+    /// it as independent between faces (a radius gets `u_s`, a thickness between two
+    /// faces `√2·u_s`, a pitch between two flanks `√2·u_s/cos α`) and, for a tilt,
+    /// conservatively between the two ends of a face (`√2·u_s/h`). 0 when unknown.
+    pub surface_uncertainty_um: f64,
 }
 
 impl<'a> AnalysisContext<'a> {
@@ -484,6 +492,7 @@ mod tests {
             scan_to_model: Isometry3::identity(),
             volume: None,
             options: &opts,
+            surface_uncertainty_um: 0.0,
         };
         ctx.validate().unwrap();
         assert_eq!(ctx.points_of_feature("top").unwrap(), vec![(0, vec![0])]);
@@ -509,6 +518,7 @@ mod tests {
             scan_to_model: Isometry3::identity(),
             volume: None,
             options: &opts,
+            surface_uncertainty_um: 0.0,
         };
         assert!(matches!(ctx.validate(), Err(AnalysisError::InvalidContext(_))));
     }
@@ -528,6 +538,7 @@ mod tests {
             scan_to_model: Isometry3::identity(),
             volume: None,
             options: &opts,
+            surface_uncertainty_um: 0.0,
         };
         assert_eq!(ctx.option::<f64>("tolerance").unwrap(), Some(3.5));
         assert_eq!(ctx.option::<f64>("missing").unwrap(), None);

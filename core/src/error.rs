@@ -34,4 +34,16 @@ pub enum CoreError {
         /// The undetermined degrees of freedom.
         dofs: Vec<String>,
     },
+    /// A fit or computation needs more points than it was given (a sphere needs 4, …).
+    #[error("too few points: need at least {need}, got {got}")]
+    TooFewPoints {
+        /// The minimum number of points.
+        need: usize,
+        /// The number given.
+        got: usize,
+    },
+    /// The point set cannot determine the element: all points coincide, are collinear
+    /// (plane, circle) or coplanar (sphere), or the normal matrix is singular.
+    #[error("degenerate point set: {0}")]
+    Degenerate(String),
 }

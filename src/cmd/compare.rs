@@ -1,8 +1,10 @@
 //! `mesometry compare`: the paper's Paraform half — register a scan (a cloud, or a stack
 //! extracted first) onto the nominal model's exact surfaces, map the deviations, and
 //! write the report.
-use super::extract::{extract, ExtractArgs};
-use super::part::build_or_load;
+pub use super::analyses::{builtin_registry, load_plugins, AnalysisFailure};
+use super::analyses::{parse_plugin_options, print_section, run_analyses, selection};
+use super::extract::{apply_scale, extract, parse_scale, ExtractArgs};
+use super::part::build_or_load_with;
 use super::register::{align, matrix_rows, read_cloud_with_units, warn_on_unit_mismatch, Init};
 use crate::error::CliError;
 use crate::output::{print_json, Context};
@@ -14,7 +16,10 @@ use mesometry_core::deviation::{point_deviations, summarize};
 use mesometry_core::index::ModelIndex;
 use mesometry_core::register::fine::Registration;
 use mesometry_core::register::Correspondence;
+use mesometry_core::analysis::{AnalysisContext, PluginRegistry, VolumeFindings};
+use mesometry_core::volume::voids::VoidReport;
 use mesometry_core::{Model, PointCloud};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -61,9 +66,140 @@ pub struct CompareArgs {
     /// Stack scans: sub-voxel surface points (else the paper's binary edge).
     #[arg(long)]
     pub subvoxel: bool,
+    /// Correct the instrument's scale before registering: multiply the scan's coordinates
+    /// by SX,SY,SZ (the factors `mesometry calibrate` reports), about the scan origin.
+    #[arg(long, value_name = "SX,SY,SZ")]
+    pub scale: Option<String>,
+    /// An analysis to run besides those the model asks for: a built-in name (gear,
+    /// sidewall, calibration, defects; see `mesometry plugins`) or the path of a plugin
+    /// library (.so, .dylib, .dll). Repeatable.
+    #[arg(long, value_name = "NAME|PATH")]
+    pub plugin: Vec<String>,
+    /// An option for one analysis, NAME.KEY=VALUE (e.g. defects.tolerance=2.5). Repeatable.
+    #[arg(long, value_name = "NAME.KEY=VALUE")]
+    pub plugin_option: Vec<String>,
+    /// Run only the analyses named with --plugin, not those the model asks for.
+    #[arg(long)]
+    pub no_default_analyses: bool,
+    /// Standard uncertainty (µm) of the surface position common to a whole surface
+    /// (type B), combined into every reported dimension; default: from the extraction for
+    /// a stack (see the report's notes), 0 for a cloud.
+    #[arg(long, value_name = "UM")]
+    pub surface_uncertainty: Option<f64>,
     /// Print the summary of report.json as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Which analyses a comparison runs, with what.
+pub struct AnalysisSetup {
+    /// The built-in and loaded analyses.
+    pub registry: PluginRegistry,
+    /// The analyses to run, each with whether it runs only because the model asks for it.
+    pub selected: Vec<(String, bool)>,
+    /// Options per analysis.
+    pub options: BTreeMap<String, BTreeMap<String, String>>,
+    /// The common surface uncertainty (µm) handed to the analyses.
+    pub surface_uncertainty_um: f64,
+    /// Plugin libraries that could not be loaded: reported with the analyses' failures.
+    pub refused: Vec<AnalysisFailure>,
+}
+
+/// The interior voids of a stack scan from an extraction summary, with the voxel size.
+pub fn voids_from_extraction(x: &serde_json::Value) -> Option<(VoidReport, [f64; 3])> {
+    let voids: Vec<mesometry_core::volume::voids::Void> = serde_json::from_value(x.get("voids")?.clone()).ok()?;
+    let voxel: [f64; 3] = serde_json::from_value(x.get("voxel_size")?.clone()).ok()?;
+    let porosity = x.get("porosity")?.as_f64()?;
+    let part_volume_um3 = match x.get("part_volume_um3").and_then(|v| v.as_f64()) {
+        Some(v) => v,
+        None => {
+            let void_volume: f64 = voids.iter().map(|v| v.volume_um3).sum();
+            if porosity > 0.0 { void_volume / porosity } else { 0.0 }
+        }
+    };
+    Some((VoidReport { voids, part_volume_um3, porosity }, voxel))
+}
+
+/// The default common surface uncertainty of a stack scan (µm), from its extraction:
+/// a fraction of the mean voxel edge — the residual edge-position bias measured on
+/// simulated scans with known surfaces (see BENCHMARKS.md, "Analyses").
+pub fn surface_uncertainty_of_extraction(x: &serde_json::Value) -> f64 {
+    let voxel: Option<[f64; 3]> = x.get("voxel_size").and_then(|v| serde_json::from_value(v.clone()).ok());
+    let Some(v) = voxel else { return 0.0 };
+    let edge = (v[0] * v[1] * v[2]).cbrt();
+    let subvoxel = x.get("surface").and_then(|s| s.as_str()) == Some("subvoxel");
+    edge * if subvoxel { SUBVOXEL_SURFACE_UNCERTAINTY } else { BINARY_EDGE_SURFACE_UNCERTAINTY }
+}
+
+/// Common surface uncertainty of sub-voxel points, in voxels.
+pub const SUBVOXEL_SURFACE_UNCERTAINTY: f64 = 0.05;
+/// Common surface uncertainty of binary-edge points (voxel centres), in voxels.
+pub const BINARY_EDGE_SURFACE_UNCERTAINTY: f64 = 0.3;
+
+impl AnalysisSetup {
+    /// From the registry and the analyses `--plugin` asked for ([`load_plugins`]),
+    /// `--plugin-option` and `--no-default-analyses`.
+    pub fn new(
+        model: &Model,
+        registry: PluginRegistry,
+        requested: &[String],
+        options: &[String],
+        no_defaults: bool,
+        surface_uncertainty_um: Option<f64>,
+    ) -> Result<Self, CliError> {
+        let options = parse_plugin_options(options)?;
+        for name in options.keys() {
+            if registry.analysis(name).is_none() {
+                return Err(CliError::Usage(format!("--plugin-option {name}.…: no analysis called '{name}'")));
+            }
+        }
+        if let Some(u) = surface_uncertainty_um {
+            if !(u.is_finite() && u >= 0.0) {
+                return Err(CliError::Usage(format!("--surface-uncertainty {u}: expected a non-negative number of µm")));
+            }
+        }
+        Ok(AnalysisSetup {
+            selected: selection(&model.analyses, !no_defaults, requested),
+            registry,
+            options,
+            surface_uncertainty_um: surface_uncertainty_um.unwrap_or(0.0),
+            refused: Vec::new(),
+        })
+    }
+}
+
+/// Runs the analyses of `setup` on a comparison; the sections and failures go into its
+/// report.
+pub fn analyze(c: &mut Comparison, model: &Model, setup: &AnalysisSetup, volume: Option<&(VoidReport, [f64; 3])>) {
+    let opts = BTreeMap::new();
+    let ctx = AnalysisContext {
+        model,
+        points: &c.cloud_model_frame.points,
+        normals: c.cloud_model_frame.normals.as_deref(),
+        correspondences: &c.deviations,
+        inliers: &c.registration.inlier,
+        scan_to_model: c.registration.transform,
+        volume: volume.map(|(voids, voxel_um)| VolumeFindings { voids, voxel_um: *voxel_um }),
+        options: &opts,
+        surface_uncertainty_um: setup.surface_uncertainty_um,
+    };
+    let (sections, failures) = run_analyses(&setup.registry, &setup.selected, &setup.options, &ctx);
+    c.report.sections.extend(sections);
+    c.report.analysis_errors.extend(setup.refused.iter().cloned());
+    c.report.analysis_errors.extend(failures);
+}
+
+/// After the report is written: the error to exit with when an analysis the user asked
+/// for failed or a plugin library was refused (bad input: exit 2; a failed analysis:
+/// exit 1), so scripts notice; `None` when every requested analysis ran.
+pub fn requested_failures(report: &CompareReport, dir: &Path) -> Option<CliError> {
+    let failed: Vec<&AnalysisFailure> = report.analysis_errors.iter().filter(|f| f.requested).collect();
+    if failed.is_empty() {
+        return None;
+    }
+    let list: Vec<String> = failed.iter().map(|f| format!("{}: {}", f.plugin, f.message)).collect();
+    let msg = format!("the report is written to {}, but without: {}", dir.display(), list.join("; "));
+    Some(if failed.iter().any(|f| f.load_error) { CliError::Usage(msg) } else { CliError::Internal(msg) })
 }
 
 /// A registered, measured scan.
@@ -135,6 +271,7 @@ pub fn compare_cloud(
         },
         deviation,
         sections: Vec::<ReportSection>::new(),
+        analysis_errors: Vec::new(),
         timings,
     };
     Ok(Comparison { report, cloud_model_frame, deviations, registration: reg })
@@ -142,16 +279,30 @@ pub fn compare_cloud(
 
 /// Runs `mesometry compare`.
 pub fn run(args: &CompareArgs, ctx: &Context) -> Result<(), CliError> {
-    let built = build_or_load(&args.model, &[])?;
+    // Plugins first: a library may bring the importer the model needs.
+    if let Some(s) = &args.scale {
+        parse_scale(s)?; // a bad --scale is refused before any work
+    }
+    let plugins = load_plugins(&args.plugin, true)?;
+    let built = build_or_load_with(&args.model, &[], &plugins.registry)?;
+    let mut setup = AnalysisSetup::new(
+        &built.model,
+        plugins.registry,
+        &plugins.requested,
+        &args.plugin_option,
+        args.no_default_analyses,
+        args.surface_uncertainty,
+    )?;
+    setup.refused = plugins.refused;
     let created = prepare_out_dir(&args.out)?;
-    let r = run_into(args, ctx, built);
+    let r = run_into(args, ctx, built, setup);
     if r.is_err() {
         remove_if_created_and_empty(&args.out, created);
     }
     r
 }
 
-fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart) -> Result<(), CliError> {
+fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart, mut setup: AnalysisSetup) -> Result<(), CliError> {
     let start = Instant::now();
     let mut timings = Vec::new();
     let (cloud, extraction) = if is_stack(&args.scan) {
@@ -161,13 +312,18 @@ fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart) ->
             slice: args.slice,
             edge: args.edge,
             seed: args.seed.clone(),
+            scale: args.scale.clone(),
             ..ExtractArgs::into_dir(args.scan.clone(), args.threshold, args.subvoxel, &args.out)
         };
         let summary = extract(&ex, ctx)?;
         timings.push(Timing { stage: "extraction".into(), seconds: t.elapsed().as_secs_f64() });
         (read_cloud_with_units(&ex.out, "um")?, Some(summary))
     } else {
-        (read_cloud_with_units(&args.scan, &args.cloud_units)?, None)
+        let mut cloud = read_cloud_with_units(&args.scan, &args.cloud_units)?;
+        if let Some(s) = &args.scale {
+            apply_scale(&mut cloud, parse_scale(s)?);
+        }
+        (cloud, None)
     };
     let spinner = ctx.spinner("registering and measuring");
     let c = compare_cloud(
@@ -180,6 +336,17 @@ fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart) ->
         extraction,
         timings,
     )?;
+    let volume = extraction_volume(&c.report.extraction);
+    if args.surface_uncertainty.is_none() {
+        if let Some(x) = &c.report.extraction {
+            setup.surface_uncertainty_um = surface_uncertainty_of_extraction(x);
+        }
+    }
+    spinner.set_message("running the analyses");
+    let t = Instant::now();
+    let mut c = c;
+    analyze(&mut c, &built.model, &setup, volume.as_ref());
+    c.report.timings.push(Timing { stage: "analyses".into(), seconds: t.elapsed().as_secs_f64() });
     spinner.set_message("writing the report");
     let mut report = c.report;
     report.timings.push(Timing { stage: "total".into(), seconds: start.elapsed().as_secs_f64() });
@@ -189,11 +356,15 @@ fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart) ->
         print_json(&report.summary_json());
     } else {
         print_feature_table(&report);
+        print_analyses(&report);
         for f in files.all() {
             eprintln!("wrote {}", f.display());
         }
     }
-    Ok(())
+    match requested_failures(&report, &args.out) {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
 }
 
 /// Creates the output folder (and refuses a path that is a file); true when it did not
@@ -213,6 +384,21 @@ pub fn prepare_out_dir(dir: &Path) -> Result<bool, CliError> {
 pub fn remove_if_created_and_empty(dir: &Path, created: bool) {
     if created {
         let _ = std::fs::remove_dir(dir); // fails, harmlessly, when not empty
+    }
+}
+
+fn extraction_volume(x: &Option<serde_json::Value>) -> Option<(VoidReport, [f64; 3])> {
+    x.as_ref().and_then(voids_from_extraction)
+}
+
+/// The analyses' sections, and those that failed, on the terminal.
+pub fn print_analyses(report: &CompareReport) {
+    for s in &report.sections {
+        print_section(s);
+    }
+    for f in &report.analysis_errors {
+        let what = if f.not_applicable { "not applicable" } else { "FAILED" };
+        eprintln!("mesometry: analysis {} {what}: {}", f.plugin, f.message);
     }
 }
 

@@ -72,6 +72,14 @@ pub struct ExtractArgs {
     /// Keep components not connected to the seed (suspended particles).
     #[arg(long)]
     pub keep_particles: bool,
+    /// Correct the instrument's scale: multiply the extracted coordinates by SX,SY,SZ
+    /// about the scan origin (voxel corner (0, 0, 0)) — the factors `mesometry calibrate`
+    /// reports for a ball. Normals transform by the inverse transpose and are
+    /// renormalised; voids' positions, boxes and volumes are scaled exactly, their
+    /// equivalent diameters, depths and walls by the geometric mean (sx·sy·sz)^⅓.
+    /// Each factor within 0.5–2.
+    #[arg(long, value_name = "SX,SY,SZ")]
+    pub scale: Option<String>,
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -96,9 +104,75 @@ impl ExtractArgs {
             no_shift_correction: false,
             no_bad_pixels: false,
             keep_particles: false,
+            scale: None,
             json: false,
         }
     }
+}
+
+/// Parses a per-axis scale `SX,SY,SZ` (the `--scale` of `extract` and `compare`): three
+/// finite factors within 0.5–2 — a correction outside that range is a unit mistake, not
+/// a calibration.
+pub fn parse_scale(s: &str) -> Result<[f64; 3], CliError> {
+    let bad = |why: &str| CliError::Usage(format!("--scale {s}: {why}; expected three factors SX,SY,SZ within 0.5–2"));
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        return Err(bad(&format!("{} values", parts.len())));
+    }
+    let mut out = [0.0; 3];
+    for (o, t) in out.iter_mut().zip(&parts) {
+        let v: f64 = t.parse().map_err(|_| bad(&format!("'{t}' is not a number")))?;
+        if !(v.is_finite() && v > 0.0) {
+            return Err(bad(&format!("{t} is not a positive finite factor")));
+        }
+        if !(0.5..=2.0).contains(&v) {
+            return Err(bad(&format!("{t} is outside 0.5–2")));
+        }
+        *o = v;
+    }
+    Ok(out)
+}
+
+/// Multiplies a cloud's coordinates by `s` per axis about the origin. Normals of the
+/// surface transform by the inverse transpose of diag(s), n' ∝ (nx/sx, ny/sy, nz/sz), and
+/// are renormalised. Scalars are left as they are.
+pub fn apply_scale(cloud: &mut PointCloud, s: [f64; 3]) {
+    for p in &mut cloud.points {
+        p.x *= s[0];
+        p.y *= s[1];
+        p.z *= s[2];
+    }
+    if let Some(normals) = &mut cloud.normals {
+        for n in normals.iter_mut() {
+            let m = mesometry_core::Vector3::new(n.x / s[0], n.y / s[1], n.z / s[2]);
+            let len = m.norm();
+            if len > 0.0 && len.is_finite() {
+                *n = m / len;
+            }
+        }
+    }
+}
+
+/// Scales the voids found in a volume by `s` per axis about the origin: centroids and
+/// boxes exactly, volumes by sx·sy·sz (so porosity is unchanged); the equivalent
+/// diameter, depth and wall — lengths without a direction recorded — by the geometric
+/// mean (sx·sy·sz)^⅓, exact for the equivalent diameter and within |sᵢ − 1| of the
+/// truth for the others.
+pub fn apply_scale_to_voids(v: &mut mesometry_core::volume::voids::VoidReport, s: [f64; 3]) {
+    let vol = s[0] * s[1] * s[2];
+    let g = vol.cbrt();
+    for void in &mut v.voids {
+        for a in 0..3 {
+            void.centroid_um[a] *= s[a];
+            void.bbox_um[0][a] *= s[a];
+            void.bbox_um[1][a] *= s[a];
+        }
+        void.volume_um3 *= vol;
+        void.equivalent_diameter_um *= g;
+        void.depth_um *= g;
+        void.wall_um *= g;
+    }
+    v.part_volume_um3 *= vol;
 }
 
 /// Runs `mesometry extract`.
@@ -136,6 +210,7 @@ pub fn extract(args: &ExtractArgs, ctx: &Context) -> Result<serde_json::Value, C
         },
     };
     let seed = args.seed.as_deref().map(parse_seed).transpose()?;
+    let scale = args.scale.as_deref().map(parse_scale).transpose()?;
     let mut reader = StackReader::open(&args.stack)?;
     let info = reader.info().clone();
     let pixel = args.pixel.or(info.pixel_um).ok_or_else(|| {
@@ -155,9 +230,9 @@ pub fn extract(args: &ExtractArgs, ctx: &Context) -> Result<serde_json::Value, C
         ..Default::default()
     };
     let summary = if info.bit_depth <= 8 {
-        pipeline::<u8>(args, ctx, &mut reader, &opts, seed)?
+        pipeline::<u8>(args, ctx, &mut reader, &opts, seed, scale)?
     } else {
-        pipeline::<u16>(args, ctx, &mut reader, &opts, seed)?
+        pipeline::<u16>(args, ctx, &mut reader, &opts, seed, scale)?
     };
     let mut summary = summary;
     summary["seconds"] = start.elapsed().as_secs_f64().into();
@@ -179,6 +254,7 @@ fn pipeline<T: Voxel>(
     reader: &mut StackReader,
     opts: &AssembleOptions,
     seed: Option<[usize; 3]>,
+    scale: Option<[f64; 3]>,
 ) -> Result<serde_json::Value, CliError> {
     let info = reader.info().clone();
     let [nx, ny] = info.dims;
@@ -260,7 +336,7 @@ fn pipeline<T: Voxel>(
         Some(e) if e > args.threshold => and_mask(&seg.mask, &threshold_mask(&volume, e)),
         _ => seg.mask.clone(),
     };
-    let cloud: PointCloud = if args.subvoxel {
+    let mut cloud: PointCloud = if args.subvoxel {
         let sv = SubvoxelOptions { edge_level: args.iso, ..Default::default() };
         subvoxel_surface(&volume, &surface_mask, &sv).0
     } else {
@@ -269,7 +345,11 @@ fn pipeline<T: Voxel>(
     times.surface = t.elapsed().as_secs_f64();
     spinner.set_message("finding interior voids");
     let t = Instant::now();
-    let voids = find_voids(&seg.mask);
+    let mut voids = find_voids(&seg.mask);
+    if let Some(s) = scale {
+        apply_scale(&mut cloud, s);
+        apply_scale_to_voids(&mut voids, s);
+    }
     times.voids = t.elapsed().as_secs_f64();
     spinner.finish_and_clear();
     if cloud.is_empty() {
@@ -307,6 +387,7 @@ fn pipeline<T: Voxel>(
             "bad_pixels": bad,
         },
         "surface": if args.subvoxel { "subvoxel" } else { "binary_edge" },
+        "scale": scale.unwrap_or([1.0; 3]),
         "timings_s": times,
         "out": args.out.display().to_string(),
     }))
@@ -391,4 +472,63 @@ fn and_mask(a: &Mask, b: &Mask) -> Mask {
         *w &= *o;
     }
     m
+}
+
+#[cfg(test)]
+mod scale_tests {
+    use super::*;
+    use mesometry_core::{Point3, Vector3};
+
+    #[test]
+    fn scale_parses_three_factors_or_says_why_not() {
+        assert_eq!(parse_scale("0.997, 1.0002,1").unwrap(), [0.997, 1.0002, 1.0]);
+        for bad in ["", "1,1", "1,1,1,1", "a,1,1", "0,1,1", "-1,1,1", "inf,1,1", "NaN,1,1", "2.5,1,1", "0.4,1,1"] {
+            let e = parse_scale(bad).unwrap_err().to_string();
+            assert!(e.starts_with("--scale"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn scaled_normals_stay_perpendicular_to_the_scaled_surface() {
+        // The plane x + 2y + 3z = 6 through three points; after scaling, the normal must be
+        // perpendicular to the scaled in-plane vectors (inverse-transpose rule).
+        let n = Vector3::new(1.0, 2.0, 3.0).normalize();
+        let pts = vec![Point3::new(6.0, 0.0, 0.0), Point3::new(0.0, 3.0, 0.0), Point3::new(0.0, 0.0, 2.0)];
+        let mut c = PointCloud::try_new(pts, Some(vec![n; 3]), Vec::new()).unwrap();
+        let s = [1.5, 0.8, 1.2];
+        apply_scale(&mut c, s);
+        assert_eq!(c.points[0], Point3::new(9.0, 0.0, 0.0));
+        assert_eq!(c.points[2], Point3::new(0.0, 0.0, 2.4));
+        let m = c.normals.as_ref().unwrap()[1];
+        assert!((m.norm() - 1.0).abs() < 1e-15);
+        for (a, b) in [(0, 1), (1, 2), (0, 2)] {
+            let t = c.points[b] - c.points[a];
+            assert!(m.dot(&t).abs() < 1e-12, "{a}-{b}: {}", m.dot(&t));
+        }
+        assert!(m.dot(&n) > 0.0, "orientation kept");
+    }
+
+    #[test]
+    fn void_volumes_scale_by_the_determinant() {
+        use mesometry_core::volume::voids::{Void, VoidReport};
+        let v = Void {
+            voxels: 8,
+            volume_um3: 8.0,
+            equivalent_diameter_um: (48.0 / std::f64::consts::PI).cbrt(),
+            centroid_um: [10.0, 20.0, 30.0],
+            bbox_um: [[9.0, 19.0, 29.0], [11.0, 21.0, 31.0]],
+            depth_um: 5.0,
+            wall_um: 4.0,
+        };
+        let mut r = VoidReport { voids: vec![v], part_volume_um3: 800.0, porosity: 0.01 };
+        let s = [1.1, 0.9, 1.0];
+        apply_scale_to_voids(&mut r, s);
+        let w = &r.voids[0];
+        assert!((w.volume_um3 - 8.0 * 0.99).abs() < 1e-12);
+        // The equivalent diameter stays that of the sphere of the new volume.
+        assert!((w.equivalent_diameter_um - (6.0 * w.volume_um3 / std::f64::consts::PI).cbrt()).abs() < 1e-12);
+        assert!((w.centroid_um[0] - 11.0).abs() < 1e-12 && (w.centroid_um[1] - 18.0).abs() < 1e-12);
+        assert!((w.bbox_um[1][0] - 12.1).abs() < 1e-12);
+        assert!((r.porosity - 0.01).abs() < 1e-15 && (r.part_volume_um3 - 792.0).abs() < 1e-9);
+    }
 }

@@ -3,7 +3,9 @@
 use crate::error::CliError;
 use clap::ValueEnum;
 use mesometry_cad::{calibration_ball, helical_spring, liga_gear, BallParams, GearParams, SpringParams};
+use mesometry_core::analysis::{ModelSource, PluginRegistry};
 use mesometry_core::Model;
+use mesometry_formats::FormatError;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 use std::path::Path;
@@ -62,6 +64,28 @@ pub fn build(part: Part, overrides: &[String]) -> Result<BuiltPart, CliError> {
         }
     };
     Ok(BuiltPart { model, params, name: part.name().into() })
+}
+
+/// A built-in part name, a model JSON path, or a file a registered importer reads
+/// (chosen by its extension).
+pub fn build_or_load_with(spec: &str, overrides: &[String], registry: &PluginRegistry) -> Result<BuiltPart, CliError> {
+    let path = Path::new(spec);
+    if Part::from_name(spec).is_none() {
+        if let Some(importer) = registry.importer_for(path) {
+            if !overrides.is_empty() {
+                return Err(CliError::Usage("--param applies to built-in parts, not to a model file".into()));
+            }
+            let bytes = std::fs::read(path).map_err(|e| CliError::Format(FormatError::io(path, e)))?;
+            let model = importer
+                .import(&ModelSource { path, bytes: &bytes })
+                .map_err(|e| CliError::Usage(format!("{}: {} (model importer '{}')", path.display(), e, importer.name())))?;
+            model
+                .validate()
+                .map_err(|e| CliError::Usage(format!("{}: importer '{}' made an invalid model: {e}", path.display(), importer.name())))?;
+            return Ok(BuiltPart { model, params: serde_json::Value::Null, name: spec.into() });
+        }
+    }
+    build_or_load(spec, overrides)
 }
 
 /// A built-in part name or a model JSON path.

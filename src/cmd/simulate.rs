@@ -82,6 +82,11 @@ pub struct SimulateArgs {
     /// Least number of sections; the part is centred in z.
     #[arg(long, value_name = "N")]
     pub sections: Option<usize>,
+    /// The instrument's scale error SX,SY,SZ along the scan axes (default 1,1,1): true
+    /// positions x appear at SX·x etc., so the part looks stretched — what `calibrate`
+    /// measures on a ball. Each factor within 0.5–2.
+    #[arg(long, value_name = "SX,SY,SZ")]
+    pub scale_error: Option<String>,
     /// Print the truth as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -92,6 +97,19 @@ fn parse_frame(s: &str) -> Result<[usize; 2], CliError> {
     match v.as_slice() {
         [Some(nx), Some(ny)] if *nx > 0 && *ny > 0 => Ok([*nx, *ny]),
         _ => Err(CliError::Usage(format!("--frame {s}: expected two positive pixel counts NX,NY"))),
+    }
+}
+
+/// Parses `--scale-error SX,SY,SZ`: three finite factors within 0.5–2.
+fn parse_scale_error(s: &str) -> Result<[f64; 3], CliError> {
+    let v: Vec<Option<f64>> = s.split(',').map(|t| t.trim().parse().ok()).collect();
+    match v.as_slice() {
+        [Some(x), Some(y), Some(z)] if [x, y, z].iter().all(|f| f.is_finite() && (0.5..=2.0).contains(*f)) => {
+            Ok([*x, *y, *z])
+        }
+        _ => Err(CliError::Usage(format!(
+            "--scale-error {s}: expected three scale factors SX,SY,SZ, each within 0.5–2 (1 = no error)"
+        ))),
     }
 }
 
@@ -122,6 +140,7 @@ pub fn run(args: &SimulateArgs, ctx: &Context) -> Result<(), CliError> {
         Err(e) => return Err(e.into()),
     };
     let frame = args.frame.as_deref().map(parse_frame).transpose()?;
+    let scale_error = args.scale_error.as_deref().map(parse_scale_error).transpose()?.unwrap_or([1.0; 3]);
     if args.sections == Some(0) {
         return Err(CliError::Usage("--sections 0: expected a positive number of sections".into()));
     }
@@ -145,6 +164,7 @@ pub fn run(args: &SimulateArgs, ctx: &Context) -> Result<(), CliError> {
         particles,
         frame,
         sections: args.sections,
+        scale_error,
         ..Default::default()
     };
     // The simulator fits the stack around the posed part; artefacts need its size first.

@@ -97,6 +97,51 @@ fn section_table(s: &ReportSection) -> String {
         }
         o += "</ul>\n";
     }
+    for f in &s.figures {
+        // An analysis's SVG is inlined only when it is one plain <svg> element without
+        // scripts or links out, so the page stays self-contained and inert.
+        if svg_is_inert(&f.svg) {
+            let _ = writeln!(o, "<figure class=\"svg\">{}<figcaption>{}</figcaption></figure>", f.svg, escape(&f.caption));
+        } else {
+            let _ = writeln!(o, "<p class=\"muted\">figure “{}” left out: not a self-contained SVG</p>", escape(&f.caption));
+        }
+    }
+    o
+}
+
+/// True for one `<svg>…</svg>` element with no script, event handler, foreign object
+/// or external reference.
+fn svg_is_inert(svg: &str) -> bool {
+    let t = svg.trim();
+    let lower = t.to_ascii_lowercase();
+    t.starts_with("<svg")
+        && t.ends_with("</svg>")
+        && !["<script", "javascript:", "<foreignobject", " on", "href=\"http", "href='http", "<iframe", "<image"]
+            .iter()
+            .any(|bad| {
+                if *bad == " on" {
+                    // Event-handler attributes (onload=, onclick= …).
+                    lower.match_indices(" on").any(|(i, _)| {
+                        let rest = &lower[i + 3..];
+                        let name_len = rest.chars().take_while(|c| c.is_ascii_alphabetic()).count();
+                        name_len > 0 && rest[name_len..].trim_start().starts_with('=')
+                    })
+                } else {
+                    lower.contains(bad)
+                }
+            })
+}
+
+fn analysis_failures(report: &CompareReport) -> String {
+    if report.analysis_errors.is_empty() {
+        return String::new();
+    }
+    let mut o = String::from("<h2>Analyses without a result</h2>\n<ul>");
+    for f in &report.analysis_errors {
+        let what = if f.not_applicable { "not applicable" } else { "failed" };
+        let _ = write!(o, "<li><b>{}</b> {what}: {}</li>", escape(&f.plugin), escape(&f.message));
+    }
+    o += "</ul>\n";
     o
 }
 
@@ -319,6 +364,7 @@ pub fn page(
     for s in &report.sections {
         o += &section_table(s);
     }
+    o += &analysis_failures(report);
 
     if let Some(x) = &report.extraction {
         o += "<h2>Extraction</h2>\n<pre>";

@@ -63,11 +63,19 @@ pub fn document(report: &CompareReport, scale: &ColourScale, files: &WrittenFile
 }
 
 /// report.json's content without the per-face table (which can run to thousands of
-/// rows): what `compare --json` prints.
+/// rows) and without the figures' drawings (their captions stay): what `compare --json`
+/// prints.
 pub fn summary(report: &CompareReport) -> serde_json::Value {
     let mut v = serde_json::to_value(report).unwrap_or(serde_json::Value::Null);
     if let Some(dev) = v.get_mut("deviation").and_then(|d| d.as_object_mut()) {
         dev.remove("per_face");
+    }
+    if let Some(sections) = v.get_mut("sections").and_then(|s| s.as_array_mut()) {
+        for f in sections.iter_mut().filter_map(|s| s.get_mut("figures")).filter_map(|f| f.as_array_mut()).flatten() {
+            if let Some(f) = f.as_object_mut() {
+                f.remove("svg");
+            }
+        }
     }
     v
 }

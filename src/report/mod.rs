@@ -92,6 +92,24 @@ pub struct Timing {
     pub seconds: f64,
 }
 
+/// An analysis that produced no section, and why.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AnalysisFailure {
+    /// The analysis (plugin) name.
+    pub plugin: String,
+    /// What went wrong.
+    pub message: String,
+    /// True when the analysis does not apply to this model (a feature it needs is not
+    /// there) and was only run because the model asks for it by default.
+    pub not_applicable: bool,
+    /// True when the user asked for it (`--plugin`): its failure fails the command, after
+    /// the rest of the report is written.
+    pub requested: bool,
+    /// True when the plugin library could not be loaded (bad file, another ABI version).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub load_error: bool,
+}
+
 /// Everything one comparison found, as plain data.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CompareReport {
@@ -105,6 +123,8 @@ pub struct CompareReport {
     pub deviation: DeviationReport,
     /// Analyses' results and the demo's truth table.
     pub sections: Vec<ReportSection>,
+    /// Analyses that produced no section, and why.
+    pub analysis_errors: Vec<AnalysisFailure>,
     /// Stage timings.
     pub timings: Vec<Timing>,
 }

@@ -121,6 +121,7 @@ fn report_for(model: &Model, corr: &[Option<Correspondence>]) -> CompareReport {
             notes: vec!["injected: thickness +11 µm".into()],
             figures: Vec::new(),
         }],
+        analysis_errors: vec![],
         timings: vec![Timing { stage: "register".into(), seconds: 0.125 }],
     }
 }
@@ -348,3 +349,48 @@ fn empty_cloud_still_gives_a_readable_report() {
     assert_eq!(j["error_map"]["range_um"], 1.0);
 }
 
+
+/// An analysis's SVG figure is inlined in report.html only when it is inert (no script,
+/// no event handler, nothing fetched); the summary JSON keeps captions, not drawings;
+/// failed analyses are listed.
+#[test]
+fn figures_are_inlined_only_when_inert_and_failures_are_listed() {
+    let (model, cloud, corr) = synthetic();
+    let mut report = report_for(&model, &corr);
+    let good = r#"<svg xmlns="http://www.w3.org/2000/svg" width="10" height="10"><rect width="10" height="10" fill="red"/></svg>"#;
+    let bad = [
+        r#"<svg><script>alert(1)</script></svg>"#,
+        r#"<svg><rect onload = "alert(1)"/></svg>"#,
+        r#"<svg><image href="http://example.com/x.png"/></svg>"#,
+        r#"<div>not svg</div>"#,
+    ];
+    report.sections[0].figures.push(super::Figure { caption: "good one".into(), svg: good.into() });
+    for (i, b) in bad.iter().enumerate() {
+        report.sections[0].figures.push(super::Figure { caption: format!("bad {i}"), svg: (*b).into() });
+    }
+    report.analysis_errors.push(super::AnalysisFailure {
+        plugin: "gear".into(),
+        message: "the model has no feature 'gear profile'".into(),
+        not_applicable: true,
+        requested: false,
+        load_error: false,
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let files = write_report(dir.path(), &report, &cloud, &corr).unwrap();
+    let html = std::fs::read_to_string(&files.html).unwrap();
+    assert!(html.contains(good), "the inert figure is inlined");
+    assert!(html.contains("good one"));
+    for (i, b) in bad.iter().enumerate() {
+        assert!(!html.contains(b), "bad figure {i} must not be inlined");
+        assert!(html.contains(&format!("figure “bad {i}” left out")), "bad {i} is mentioned");
+    }
+    assert!(!html.contains("<script"), "no script anywhere");
+    assert!(html.contains("Analyses without a result") && html.contains("not applicable"));
+    let summary = report.summary_json();
+    let figs = summary["sections"][0]["figures"].as_array().unwrap();
+    assert_eq!(figs.len(), 5);
+    assert!(figs.iter().all(|f| f.get("svg").is_none() && f["caption"].is_string()));
+    let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&files.json).unwrap()).unwrap();
+    assert_eq!(j["sections"][0]["figures"][0]["svg"], good, "report.json keeps the drawing");
+    assert_eq!(j["analysis_errors"][0]["plugin"], "gear");
+}

@@ -19,6 +19,11 @@
 //!   origin, and the stack ends `margin_um` past it. A full camera frame
 //!   ([`SimulateOptions::frame`], [`SimulateOptions::sections`]) makes the stack larger
 //!   and centres that box in it instead. The truth records the composite.
+//! * **Scale error.** [`SimulateOptions::scale_error`] s makes the instrument show a true
+//!   position x at s ⊙ x (a mis-calibrated stage or magnification): the posed
+//!   tessellation is stretched before it is rendered, so the stack shows the part
+//!   stretched along the scan axes — what a calibration ball measures
+//!   ([`Simulator::from_mesh`] has the details for voids and particles).
 //! * **Partial volume.** Coverage c ∈ [0, 1] of a pixel is the fraction of its
 //!   pixel × slab box inside the solid, estimated as the mean over `subsamples_z` planes
 //!   z = (k + (m + ½)/M)·sz (a midpoint rule in z) of the fraction of the pixel inside
@@ -141,6 +146,13 @@ pub struct SimulateOptions {
     /// Least number of sections; with `place_in_stack` the part is centred in z.
     /// Default `None`: the part's extent plus the margin.
     pub sections: Option<usize>,
+    /// The instrument's scale error (sx, sy, sz) along the scan axes; default [1, 1, 1]
+    /// (none). The virtual instrument maps a true position x (after the pose and the
+    /// placement) to the apparent x' = sx·x, y' = sy·y, z' = sz·z: the part appears
+    /// stretched by s along the scan axes, as a real instrument with a mis-calibrated
+    /// stage or magnification shows it. See [`Simulator::from_mesh`] for what it does to
+    /// voids and particles. Each factor must lie in 0.5–2.
+    pub scale_error: [f64; 3],
 }
 
 impl Default for SimulateOptions {
@@ -164,6 +176,7 @@ impl Default for SimulateOptions {
             subsamples_z: 3,
             frame: None,
             sections: None,
+            scale_error: [1.0; 3],
         }
     }
 }
@@ -260,6 +273,12 @@ fn check_options(o: &SimulateOptions) -> Result<(), CoreError> {
         }
         pos(p.radius_um, &format!("radius of particle {n}"))?;
     }
+    if let Some(a) = o.scale_error.iter().position(|s| !(s.is_finite() && (0.5..=2.0).contains(s))) {
+        return Err(CoreError::InvalidGeometry(format!(
+            "scale error {} along axis {a} must be a finite factor within 0.5–2",
+            o.scale_error[a]
+        )));
+    }
     if let Some(s) = &o.striations {
         pos(s.period_px, "striation period")?;
         if !(s.amplitude.is_finite() && s.direction_deg.is_finite()) {
@@ -279,13 +298,40 @@ impl Simulator {
     }
 
     /// [`Simulator::try_new`] for a bare closed mesh.
+    ///
+    /// # Scale error
+    /// With [`SimulateOptions::scale_error`] s ≠ (1, 1, 1) the posed vertices are
+    /// stretched to s ⊙ (pose·p) *before* the stack is sized and the tessellation is
+    /// bucketed, so the partial-volume rasteriser renders the stretched (apparent) part
+    /// exactly; the placement then works on the apparent bounding box. Void and particle
+    /// centres are stretched the same way. A sphere under an anisotropic scale becomes an
+    /// ellipsoid of semi-axes sᵢ·r; voids and particles are kept *spherical* with the
+    /// volume-preserving radius r·(sx·sy·sz)^⅓ (the difference from the true ellipsoid is
+    /// at most |sᵢ − 1|·r along an axis: 0.03 µm for a 0.3 % error on a 10 µm void, far
+    /// below the voxel), and the truth records these apparent centres and radii. The
+    /// truth's `model_to_scan` stays rigid — the true pose and placement — and the
+    /// apparent position of a model point p is s ⊙ (model_to_scan·p).
     pub fn from_mesh(mesh: &TriMesh, name: &str, opts: &SimulateOptions) -> Result<Simulator, CoreError> {
         check_options(opts)?;
         check_mesh(mesh)?;
         let pose = opts.model_to_scan;
-        let posed: Vec<Point3> = mesh.vertices.iter().map(|p| pose * p).collect();
+        let se = opts.scale_error;
+        let stretch = |p: Point3| Point3::new(se[0] * p.x, se[1] * p.y, se[2] * p.z);
+        let stretch3 = |c: [f64; 3]| [se[0] * c[0], se[1] * c[1], se[2] * c[2]];
+        let radius_scale = (se[0] * se[1] * se[2]).cbrt();
+        let posed: Vec<Point3> = mesh.vertices.iter().map(|p| stretch(pose * p)).collect();
+        let opt_particles: Vec<ParticleSpec> = opts
+            .particles
+            .iter()
+            .map(|p| ParticleSpec { center_um: stretch3(p.center_um), radius_um: p.radius_um * radius_scale })
+            .collect();
+        let opt_voids: Vec<VoidSpec> = opts
+            .voids
+            .iter()
+            .map(|v| VoidSpec { center_um: stretch3(v.center_um), radius_um: v.radius_um * radius_scale })
+            .collect();
         let (mut lo, mut hi) = crate::mesh::bounds_of(&posed).expect("mesh checked non-empty");
-        for p in &opts.particles {
+        for p in &opt_particles {
             let c = Point3::from(p.center_um);
             lo = lo.inf(&(c - Vector3::repeat(p.radius_um)));
             hi = hi.sup(&(c + Vector3::repeat(p.radius_um)));
@@ -345,9 +391,12 @@ impl Simulator {
         let triangles = mesh.triangles.clone();
         let (bucket_start, bucket_triangles) = bucket_by_section(&z_um, &triangles, dims[2], opts.slice_um);
         let shift_center = |c: [f64; 3]| [c[0] + offset.x, c[1] + offset.y, c[2] + offset.z];
-        let voids = opts.voids.iter().map(|v| VoidSpec { center_um: shift_center(v.center_um), ..*v }).collect();
+        let voids = opt_voids.iter().map(|v| VoidSpec { center_um: shift_center(v.center_um), ..*v }).collect();
         let particles =
-            opts.particles.iter().map(|p| ParticleSpec { center_um: shift_center(p.center_um), ..*p }).collect();
+            opt_particles.iter().map(|p| ParticleSpec { center_um: shift_center(p.center_um), ..*p }).collect();
+        // `offset` moves apparent positions; the true (rigid) placement is offset ⊘ s, so
+        // that apparent = s ⊙ (pose·p + offset ⊘ s) = s ⊙ (pose·p) + offset.
+        let offset = Vector3::new(offset.x / se[0], offset.y / se[1], offset.z / se[2]);
         let model_to_scan = Translation3::from(offset) * pose;
         Ok(Simulator {
             kernel: artefacts::gaussian_kernel(opts.blur_sigma_px),
@@ -376,7 +425,9 @@ impl Simulator {
         [self.opts.pixel_um, self.opts.pixel_um, self.opts.slice_um]
     }
 
-    /// The final model → scan transform (pose, then the placement translation).
+    /// The final model → scan transform (pose, then the placement translation). Rigid:
+    /// with a [`SimulateOptions::scale_error`] s the apparent scan position of a model
+    /// point p is s ⊙ (model_to_scan·p).
     pub fn model_to_scan(&self) -> Isometry3<f64> {
         self.model_to_scan
     }
@@ -419,6 +470,7 @@ impl Simulator {
             subsamples_z: o.subsamples_z,
             placement_offset_um: [self.offset.x, self.offset.y, self.offset.z],
             model_name: self.model_name.clone(),
+            scale_error: o.scale_error,
         }
     }
 
@@ -798,5 +850,38 @@ mod tests {
         let small = Simulator::from_mesh(&mesh, "box", &small).unwrap();
         assert_eq!(small.dims(), plain.dims());
         assert_eq!(small.model_to_scan(), plain.model_to_scan());
+    }
+
+    #[test]
+    fn a_scale_error_stretches_the_rendered_part_along_the_scan_axes() {
+        // A 20 × 16 × 8 µm box seen 1 % long in x and 2 % short in y.
+        let mesh = box_mesh([0.0, 0.0, 0.0], [20.0, 16.0, 8.0]);
+        let se = [1.01, 0.98, 1.0];
+        let o = SimulateOptions { noise_sigma: 0.0, scale_error: se, ..Default::default() };
+        let sim = Simulator::from_mesh(&mesh, "box", &o).unwrap();
+        // Apparent extent (20.2 × 15.68 µm) plus the margins sizes the stack.
+        assert_eq!(sim.dims()[0], ((20.2 + 20.0) / 1.77f64).ceil() as usize);
+        assert_eq!(sim.dims()[1], ((15.68 + 20.0) / 1.77f64).ceil() as usize);
+        // A section inside the box covers the stretched cross-section, exactly.
+        let k = ((10.0 + 4.0) / 0.55) as usize;
+        let area: f64 = sim.section_coverage(k).unwrap().0.iter().sum();
+        assert!((area - 20.2 * 15.68 / (1.77 * 1.77)).abs() < 1e-9, "{area}");
+        // The truth: rigid model_to_scan, apparent = s ⊙ (model_to_scan·p); the box's
+        // corner lands on the margin.
+        let t = sim.truth();
+        assert_eq!(t.scale_error, se);
+        let c = sim.model_to_scan() * Point3::origin();
+        for a in 0..3 {
+            assert!((se[a] * c[a] - 10.0).abs() < 1e-9, "axis {a}");
+        }
+        // Old truth files without the field read as no scale error.
+        let mut v = serde_json::to_value(&t).unwrap();
+        v.as_object_mut().unwrap().remove("scale_error");
+        let back: SimulationTruth = serde_json::from_value(v).unwrap();
+        assert_eq!(back.scale_error, [1.0; 3]);
+        for bad in [[0.0, 1.0, 1.0], [1.0, f64::NAN, 1.0], [1.0, 1.0, 2.5], [-1.0, 1.0, 1.0]] {
+            let o = SimulateOptions { scale_error: bad, ..Default::default() };
+            assert!(matches!(Simulator::from_mesh(&mesh, "box", &o), Err(CoreError::InvalidGeometry(_))), "{bad:?}");
+        }
     }
 }

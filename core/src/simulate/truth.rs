@@ -103,4 +103,14 @@ pub struct SimulationTruth {
     /// Name of the model rendered.
     #[serde(default)]
     pub model_name: String,
+    /// The instrument's scale error (sx, sy, sz) along the scan axes (1 = none): the
+    /// apparent scan position of a model point p is s ⊙ (`model_to_scan`·p); voids and
+    /// particles above are recorded as rendered (apparent centres, volume-preserving
+    /// radii). Absent in older truth files, which had none.
+    #[serde(default = "no_scale_error")]
+    pub scale_error: [f64; 3],
+}
+
+fn no_scale_error() -> [f64; 3] {
+    [1.0; 3]
 }

@@ -15,10 +15,10 @@
 use super::segment::{mask_row_runs, Components, RunSet};
 use super::Mask;
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// One interior void.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Void {
     /// Number of voxels.
     pub voxels: usize,
@@ -40,7 +40,7 @@ pub struct Void {
 }
 
 /// Result of [`find_voids`].
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VoidReport {
     /// Voids, largest first.
     pub voids: Vec<Void>,
