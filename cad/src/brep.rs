@@ -398,7 +398,7 @@ fn boundary_samples(f: &tm::Face) -> Vec<Point3> {
 
 /// Least-squares cylinder through sampled points whose normals are all ⊥ one axis:
 /// p_i = c + r·n_i in the plane ⊥ the axis. `None` unless every residual is below `tol`.
-fn fit_cylinder(pts: &[Point3], nrm: &[Vector3], tol: f64) -> Option<(Cylinder, bool)> {
+pub(crate) fn fit_cylinder(pts: &[Point3], nrm: &[Vector3], tol: f64) -> Option<(Cylinder, bool)> {
     let mut axis = Vector3::zeros();
     for n in nrm {
         let c = nrm[0].cross(n);
@@ -450,7 +450,7 @@ fn fit_cylinder(pts: &[Point3], nrm: &[Vector3], tol: f64) -> Option<(Cylinder, 
 /// through three points of the first and last sample column give two axis points and
 /// radii; every sample must lie on the cone they define within `tol`, and the sampled
 /// normals must agree with its outward normal up to one common sign (`true` = reversed).
-fn fit_cone(pts: &[Point3], nrm: &[Vector3], n: usize, tol: f64) -> Option<(Cone, bool)> {
+pub(crate) fn fit_cone(pts: &[Point3], nrm: &[Vector3], n: usize, tol: f64) -> Option<(Cone, bool)> {
     let circle = |a: Point3, b: Point3, c: Point3| -> Option<(Point3, f64)> {
         // Circumcentre of a triangle in 3-D.
         let (ab, ac) = (b - a, c - a);
@@ -543,7 +543,7 @@ fn plane_face(f: &tm::Face, o: Point3, n: Vector3, info: &mut BrepImportInfo) ->
 
 /// The circle arc through `samples` (first, middle, last define it; every sample must lie
 /// on it within 1e-9 of its radius), or `None`.
-fn circle_arc(s: &[[f64; 2]]) -> Option<TrimCurve> {
+pub(crate) fn circle_arc(s: &[[f64; 2]]) -> Option<TrimCurve> {
     let (a, b, c) = (s[0], s[s.len() / 2], s[s.len() - 1]);
     let d = 2.0 * (a[0] * (b[1] - c[1]) + b[0] * (c[1] - a[1]) + c[0] * (a[1] - b[1]));
     if d.abs() < 1e-300 {

@@ -16,6 +16,17 @@ pub enum CadError {
     /// type truck cannot hold).
     #[error("unsupported: {0}")]
     Unsupported(String),
+    /// A file could not be read or parsed (STEP): the path, the 1-based line where the
+    /// parser stopped if known, and what went wrong.
+    #[error("{path}{}: {message}", line.map(|l| format!(":{l}")).unwrap_or_default())]
+    File {
+        /// The file.
+        path: String,
+        /// 1-based line of the error, if known.
+        line: Option<usize>,
+        /// What went wrong.
+        message: String,
+    },
     /// The core rejected the geometry that was built.
     #[error(transparent)]
     Core(#[from] mesometry_core::CoreError),

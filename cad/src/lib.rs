@@ -13,6 +13,8 @@ pub mod extrude;
 pub mod gear;
 pub mod profile;
 pub mod spring;
+#[cfg(feature = "step")]
+pub mod step;
 pub mod tessellate;
 
 pub use error::CadError;
@@ -21,3 +23,5 @@ pub use extrude::{extrude, extrude_with_info, ExtrudeOptions, ExtrusionInfo};
 pub use gear::{liga_gear, FlankKind, GearParams};
 pub use profile::{Profile, ProfileEdge, ProfileLoop, ProfileSegment};
 pub use spring::{helical_spring, SpringParams};
+#[cfg(feature = "step")]
+pub use step::{parse_step, read_step, write_step, StepImportReport};

@@ -14,6 +14,7 @@ pub mod analysis;
 pub mod cloud;
 pub mod deviation;
 pub mod error;
+pub mod exact;
 pub mod face;
 pub mod fit;
 pub mod index;

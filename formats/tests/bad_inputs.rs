@@ -33,6 +33,8 @@ fn parse_position(s: &str) -> Position {
 fn read_any(path: &Path) -> Result<(), FormatError> {
     if path.extension().is_some_and(|e| e == "json") {
         read_model_json(path).map(drop)
+    } else if path.extension().is_some_and(|e| ["stl", "obj", "gltf", "glb"].contains(&&*e.to_string_lossy())) {
+        mesometry_formats::mesh::read_mesh(path, &Default::default()).map(drop)
     } else {
         read_cloud(path, &CloudReadOptions::default()).map(drop)
     }

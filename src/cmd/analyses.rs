@@ -121,53 +121,76 @@ fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
         .unwrap_or_else(|| "unknown panic payload".into())
 }
 
+/// What [`run_analyses`] gives back: sections in selection order, failures, and the wall
+/// time of each analysis that ran.
+pub struct AnalysisOutcome {
+    /// The sections made.
+    pub sections: Vec<ReportSection>,
+    /// The analyses that made none.
+    pub failures: Vec<AnalysisFailure>,
+    /// (analysis, seconds), in selection order.
+    pub seconds: Vec<(String, f64)>,
+}
+
 /// Runs the selected analyses on `base` (whose `options` is replaced per analysis), in
-/// parallel; returns the sections in selection order and the failures.
+/// parallel, each isolated by `catch_unwind`.
 pub fn run_analyses(
     registry: &PluginRegistry,
     selected: &[(String, bool)],
     options: &BTreeMap<String, BTreeMap<String, String>>,
     base: &AnalysisContext,
-) -> (Vec<ReportSection>, Vec<AnalysisFailure>) {
+) -> AnalysisOutcome {
     let empty = BTreeMap::new();
-    let results: Vec<Result<ReportSection, AnalysisFailure>> = selected
+    let results: Vec<(Result<ReportSection, AnalysisFailure>, f64)> = selected
         .par_iter()
         .map(|(name, by_default)| {
-            let fail = |message: String, not_applicable: bool| AnalysisFailure {
-                plugin: name.clone(),
-                message,
-                not_applicable,
-                requested: !*by_default,
-                load_error: false,
-            };
-            let Some(a) = registry.analysis(name) else {
-                return Err(fail(format!("the model asks for analysis '{name}', which is not available"), false));
-            };
-            let ctx = AnalysisContext { options: options.get(name).unwrap_or(&empty), ..*base };
-            match catch_unwind(AssertUnwindSafe(|| a.analyze(&ctx))) {
-                Ok(Ok(mut s)) => {
-                    if s.source.is_none() {
-                        s.source = Some(name.clone());
-                    }
-                    Ok(s)
-                }
-                Ok(Err(e)) => {
-                    let na = *by_default && matches!(e, AnalysisError::MissingFeature(_) | AnalysisError::MissingNominal { .. });
-                    Err(fail(e.to_string(), na))
-                }
-                Err(p) => Err(fail(format!("the analysis panicked: {}", panic_message(p.as_ref())), false)),
-            }
+            let t = std::time::Instant::now();
+            let r = run_one(registry, name, *by_default, options.get(name).unwrap_or(&empty), base);
+            (r, t.elapsed().as_secs_f64())
         })
         .collect();
-    let mut sections = Vec::new();
-    let mut failures = Vec::new();
-    for r in results {
+    let mut out = AnalysisOutcome { sections: Vec::new(), failures: Vec::new(), seconds: Vec::new() };
+    for ((name, _), (r, secs)) in selected.iter().zip(results) {
+        out.seconds.push((name.clone(), secs));
         match r {
-            Ok(s) => sections.push(s),
-            Err(f) => failures.push(f),
+            Ok(s) => out.sections.push(s),
+            Err(f) => out.failures.push(f),
         }
     }
-    (sections, failures)
+    out
+}
+
+fn run_one(
+    registry: &PluginRegistry,
+    name: &str,
+    by_default: bool,
+    options: &BTreeMap<String, String>,
+    base: &AnalysisContext,
+) -> Result<ReportSection, AnalysisFailure> {
+    let fail = |message: String, not_applicable: bool| AnalysisFailure {
+        plugin: name.to_owned(),
+        message,
+        not_applicable,
+        requested: !by_default,
+        load_error: false,
+    };
+    let Some(a) = registry.analysis(name) else {
+        return Err(fail(format!("the model asks for analysis '{name}', which is not available"), false));
+    };
+    let ctx = AnalysisContext { options, ..*base };
+    match catch_unwind(AssertUnwindSafe(|| a.analyze(&ctx))) {
+        Ok(Ok(mut s)) => {
+            if s.source.is_none() {
+                s.source = Some(name.to_owned());
+            }
+            Ok(s)
+        }
+        Ok(Err(e)) => {
+            let na = by_default && matches!(e, AnalysisError::MissingFeature(_) | AnalysisError::MissingNominal { .. });
+            Err(fail(e.to_string(), na))
+        }
+        Err(p) => Err(fail(format!("the analysis panicked: {}", panic_message(p.as_ref())), false)),
+    }
 }
 
 /// One section as a table on the terminal.

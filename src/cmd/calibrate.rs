@@ -2,7 +2,8 @@
 //! diameter (the reference paper's 1/16 in brass balls) — diameter overall and along the
 //! scan's x, y, z, sphericity, and the per-axis factors that correct the scale
 //! (`mesometry extract --scale`).
-use super::register::read_cloud_with_units;
+use super::register::read_cloud_in_units;
+use super::units::unit_mismatch_warning;
 use crate::error::CliError;
 use crate::output::{print_json, Context};
 use clap::Args;
@@ -22,9 +23,10 @@ pub struct CalibrateArgs {
     /// The ball's certified (nominal) diameter (µm).
     #[arg(long, value_name = "UM")]
     pub nominal_diameter: f64,
-    /// Length unit of the cloud's coordinates: um, mm, m or in.
-    #[arg(long, default_value = "um", value_name = "UNIT")]
-    pub cloud_units: String,
+    /// Length unit of the cloud's coordinates: um, mm, m or in [default: um; E57 files: m,
+    /// as their specification says].
+    #[arg(long, value_name = "UNIT")]
+    pub cloud_units: Option<String>,
     /// Print the result as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -36,7 +38,13 @@ pub fn run(args: &CalibrateArgs, ctx: &Context) -> Result<(), CliError> {
     if !(d.is_finite() && d > 0.0) {
         return Err(CliError::Usage(format!("--nominal-diameter {d}: must be a positive number of µm")));
     }
-    let cloud = read_cloud_with_units(&args.scan, &args.cloud_units)?;
+    let cloud = read_cloud_in_units(&args.scan, args.cloud_units.as_deref())?;
+    // A ball's scan spans about its diameter (√3 of it corner to corner for a whole
+    // sphere, less for a cap): a size 10³ off is a unit mistake.
+    let across = cloud.bounds().map_or(0.0, |(lo, hi)| (hi - lo).norm());
+    if let Some(w) = unit_mismatch_warning(across, d, "the nominal diameter") {
+        eprintln!("{w}");
+    }
     let spinner = ctx.spinner("fitting the ball");
     let m = measure_ball(&cloud.points, Some(d))
         .map_err(|e| CliError::Usage(format!("{}: no ball measured: {e}", args.scan.display())))?;

@@ -5,7 +5,7 @@ pub use super::analyses::{builtin_registry, load_plugins, AnalysisFailure};
 use super::analyses::{parse_plugin_options, print_section, run_analyses, selection};
 use super::extract::{apply_scale, extract, parse_scale, ExtractArgs};
 use super::part::build_or_load_with;
-use super::register::{align, matrix_rows, read_cloud_with_units, warn_on_unit_mismatch, Init};
+use super::register::{align, matrix_rows, read_cloud_in_units, read_cloud_with_units, warn_on_unit_mismatch, Init};
 use crate::error::CliError;
 use crate::output::{print_json, Context};
 use crate::report::{
@@ -42,9 +42,14 @@ pub struct CompareArgs {
     /// Initial alignment: `auto` (from any pose) or `none` (the scan is roughly aligned).
     #[arg(long, value_enum, default_value_t = Init::Auto)]
     pub init: Init,
-    /// Length unit of a cloud scan: um, mm, m or in.
-    #[arg(long, default_value = "um", value_name = "UNIT")]
-    pub cloud_units: String,
+    /// Length unit of a cloud scan: um, mm, m or in [default: um; E57 files: m, as their
+    /// specification says]. A stack's unit comes from its pixel and slice sizes.
+    #[arg(long, value_name = "UNIT")]
+    pub cloud_units: Option<String>,
+    /// Length unit of a mesh model file (STL, OBJ; default mm; glTF m). A model JSON and
+    /// the built-in parts are in µm by definition: only `um` is accepted for them.
+    #[arg(long, value_name = "UNIT")]
+    pub model_units: Option<String>,
     /// Points farther than this from the model (µm) are left out of registration.
     #[arg(long, value_name = "UM")]
     pub max_distance: Option<f64>,
@@ -183,10 +188,13 @@ pub fn analyze(c: &mut Comparison, model: &Model, setup: &AnalysisSetup, volume:
         options: &opts,
         surface_uncertainty_um: setup.surface_uncertainty_um,
     };
-    let (sections, failures) = run_analyses(&setup.registry, &setup.selected, &setup.options, &ctx);
-    c.report.sections.extend(sections);
+    let out = run_analyses(&setup.registry, &setup.selected, &setup.options, &ctx);
+    c.report.sections.extend(out.sections);
     c.report.analysis_errors.extend(setup.refused.iter().cloned());
-    c.report.analysis_errors.extend(failures);
+    c.report.analysis_errors.extend(out.failures);
+    for (name, seconds) in out.seconds {
+        c.report.timings.push(Timing { stage: format!("analysis {name}"), seconds });
+    }
 }
 
 /// After the report is written: the error to exit with when an analysis the user asked
@@ -283,8 +291,13 @@ pub fn run(args: &CompareArgs, ctx: &Context) -> Result<(), CliError> {
     if let Some(s) = &args.scale {
         parse_scale(s)?; // a bad --scale is refused before any work
     }
+    if let Some(u) = &args.cloud_units {
+        super::units::parse_units("--cloud-units", u)?; // refused before any work
+    }
+    // Some(µm per unit) for a mesh model file, for its importer; model JSON and built-in
+    // parts are µm by definition (a unit other than um is refused here).
     let plugins = load_plugins(&args.plugin, true)?;
-    let built = build_or_load_with(&args.model, &[], &plugins.registry)?;
+    let built = build_or_load_with(&args.model, &[], &plugins.registry, args.model_units.as_deref())?;
     let mut setup = AnalysisSetup::new(
         &built.model,
         plugins.registry,
@@ -319,7 +332,7 @@ fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart, mu
         timings.push(Timing { stage: "extraction".into(), seconds: t.elapsed().as_secs_f64() });
         (read_cloud_with_units(&ex.out, "um")?, Some(summary))
     } else {
-        let mut cloud = read_cloud_with_units(&args.scan, &args.cloud_units)?;
+        let mut cloud = read_cloud_in_units(&args.scan, args.cloud_units.as_deref())?;
         if let Some(s) = &args.scale {
             apply_scale(&mut cloud, parse_scale(s)?);
         }

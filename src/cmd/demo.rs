@@ -192,6 +192,7 @@ fn run_into(args: &DemoArgs, ctx: &Context) -> Result<(), CliError> {
         &SimulateArgs {
             part: "liga-gear".into(),
             params: overrides(&as_built),
+            model_units: None,
             out: stack.clone(),
             truth: truth_path.clone(),
             pixel: 1.77,

@@ -1,13 +1,15 @@
 //! `mesometry fit`: least-squares (Gaussian) fit of one geometric element to a point
 //! cloud, with its form error and standard uncertainties.
 //!
-//! Coordinates are used as they are in the file (no unit conversion), so every length
-//! in the result is in the file's unit; `--cloud-units` only labels the JSON (`"units"`).
+//! Coordinates are used as they are in the file (no unit conversion, deliberately: a fit
+//! reports in the unit the points were measured in), so every length in the result is in
+//! the file's unit; `--cloud-units` only labels the JSON (`"units"`; default um, E57 m).
 use crate::error::CliError;
 use crate::output::{print_json, Context};
 use clap::{Args, ValueEnum};
 use mesometry_core::fit::{fit_circle, fit_cone, fit_cylinder, fit_line, fit_plane, fit_sphere};
-use mesometry_core::{CoreError, Point3, Units, Vector3};
+use super::units::cloud_units;
+use mesometry_core::{CoreError, Point3, Vector3};
 use mesometry_formats::{read_cloud, CloudReadOptions};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -40,10 +42,11 @@ pub struct FitArgs {
     /// The measured points (.xyz/.txt/.asc/.csv, .ply or NIST .ds).
     #[arg(long)]
     pub cloud: PathBuf,
-    /// Length unit of the cloud's coordinates (um, mm, m, in). Only recorded in the
-    /// output: results are in the file's own unit.
-    #[arg(long, default_value = "um", value_name = "UNIT")]
-    pub cloud_units: String,
+    /// Length unit of the cloud's coordinates (um, mm, m, in) [default: um; E57 files: m].
+    /// Only recorded in the output ("units"): fit does not convert, so every length it
+    /// reports is in the file's own unit (an E57 file's in metres).
+    #[arg(long, value_name = "UNIT")]
+    pub cloud_units: Option<String>,
     /// Print the result as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -150,9 +153,9 @@ fn print_table(element: Element, v: &Value, units: &str) {
 
 /// Runs `mesometry fit`.
 pub fn run(args: &FitArgs, _ctx: &Context) -> Result<(), CliError> {
-    let units = Units::parse(&args.cloud_units)
-        .ok_or_else(|| CliError::Usage(format!("--cloud-units {}: expected um, mm, m or in", args.cloud_units)))?;
-    let cloud = read_cloud(&args.cloud, &CloudReadOptions::default())?;
+    let units = cloud_units(&args.cloud, args.cloud_units.as_deref())?;
+    // No conversion, not even E57's metres → µm: results stay in the file's unit.
+    let cloud = read_cloud(&args.cloud, &CloudReadOptions::in_units(1.0))?;
     let t0 = Instant::now();
     let mut v = fit_json(args.element, &cloud.points).map_err(|e| fit_error(&args.cloud, e))?;
     let seconds = t0.elapsed().as_secs_f64();

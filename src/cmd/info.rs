@@ -3,18 +3,24 @@
 use crate::error::CliError;
 use crate::output::{print_json, Context};
 use clap::Args;
-use mesometry_core::Units;
-use mesometry_formats::{read_cloud, read_model_json, CloudReadOptions};
+use super::units::{cloud_read_options, cloud_units, model_unit_scale, parse_units};
+use mesometry_formats::read_cloud;
 use std::path::PathBuf;
 
 /// Arguments of `mesometry info`.
 #[derive(Debug, Args)]
 pub struct InfoArgs {
-    /// A model JSON (`.json`) or a point cloud (`.xyz`, `.txt`, `.asc`, `.csv`, `.ply`, NIST `.ds`).
+    /// A model (`.json`, STEP `.step`/`.stp`, mesh `.stl`/`.obj`/`.gltf`/`.glb`) or a point cloud (`.xyz`, `.txt`, `.asc`, `.csv`, `.ply`, NIST `.ds`,
+    /// E57 `.e57`, PCD `.pcd`).
     pub file: PathBuf,
-    /// Length unit of a point cloud's coordinates: um, mm, m or in.
-    #[arg(long, default_value = "um", value_name = "UNIT")]
-    pub cloud_units: String,
+    /// Length unit of a point cloud's coordinates: um, mm, m or in [default: um; E57
+    /// files: m, as their specification says].
+    #[arg(long, value_name = "UNIT")]
+    pub cloud_units: Option<String>,
+    /// Length unit of a mesh model file (STL, OBJ; default mm; glTF m). A model JSON is in
+    /// µm by definition: only `um` is accepted for it.
+    #[arg(long, value_name = "UNIT")]
+    pub model_units: Option<String>,
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -22,11 +28,13 @@ pub struct InfoArgs {
 
 /// Runs `mesometry info`.
 pub fn run(args: &InfoArgs, _ctx: &Context) -> Result<(), CliError> {
-    let units = Units::parse(&args.cloud_units)
-        .ok_or_else(|| CliError::Usage(format!("--cloud-units {}: expected um, mm, m or in", args.cloud_units)))?;
-    let is_model = args.file.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    let read_options = cloud_read_options(args.cloud_units.as_deref())?;
+    let is_model = args.file.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+        ["json", "step", "stp", "stl", "obj", "gltf", "glb"].contains(&e.to_ascii_lowercase().as_str())
+    });
     let summary = if is_model {
-        let m = read_model_json(&args.file)?;
+        let scale = model_unit_scale(&args.file, args.model_units.as_deref())?;
+        let m = super::part::load_model_file(&args.file, scale)?;
         let (lo, hi) = m.mesh.bounds().unwrap_or_default();
         serde_json::json!({
             "file": args.file.display().to_string(),
@@ -46,7 +54,10 @@ pub fn run(args: &InfoArgs, _ctx: &Context) -> Result<(), CliError> {
             "bounds_um": [[lo.x, lo.y, lo.z], [hi.x, hi.y, hi.z]],
         })
     } else {
-        let c = read_cloud(&args.file, &CloudReadOptions { unit_scale: units.to_micrometres(), ..Default::default() })?;
+        if let Some(u) = &args.model_units {
+            parse_units("--model-units", u)?;
+        }
+        let c = read_cloud(&args.file, &read_options)?;
         let (lo, hi) = c.bounds().unwrap_or_default();
         serde_json::json!({
             "file": args.file.display().to_string(),
@@ -55,6 +66,7 @@ pub fn run(args: &InfoArgs, _ctx: &Context) -> Result<(), CliError> {
             "normals": c.normals.is_some(),
             "scalars": c.scalars.iter().map(|s| s.name.clone()).collect::<Vec<_>>(),
             "bounds_um": [[lo.x, lo.y, lo.z], [hi.x, hi.y, hi.z]],
+            "file_units": cloud_units(&args.file, args.cloud_units.as_deref())?.symbol(),
         })
     };
     if args.json {

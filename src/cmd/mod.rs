@@ -11,3 +11,4 @@ pub mod part;
 pub mod plugins;
 pub mod register;
 pub mod simulate;
+pub mod units;

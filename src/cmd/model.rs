@@ -14,12 +14,16 @@ use std::time::Instant;
     mesometry model --part liga-gear --out gear.json\n  \
     mesometry model --part liga-gear --param bore_radius=101 --param inner_hub_draft_deg=0.4 --out as-built.json\n  \
     mesometry model --part liga-gear --param 'flank=\"spline\"' --out gear-spline.json\n  \
+    mesometry model --part liga-gear --out gear.step\n  \
+    mesometry model --part liga-gear --out gear.stl\n  \
     mesometry model --part ball --sample 5 --out ball.ply")]
 pub struct ModelArgs {
     /// Which part to build.
     #[arg(long, value_enum)]
     pub part: Part,
-    /// Output file: model JSON (`.json`), or with `--sample` a point cloud (`.xyz`, `.ply`).
+    /// Output file: model JSON (`.json`), STEP (`.step`: exact surfaces, mm), a mesh (`.stl`,
+    /// `.obj` in mm; `.gltf`, `.glb` in m; one group per feature), or with `--sample` a
+    /// point cloud (`.xyz`, `.ply`, `.pcd`, `.e57`).
     #[arg(long)]
     pub out: PathBuf,
     /// Sample the surface every SPACING_UM micrometres (one point per SPACING_UM² of area,
@@ -46,9 +50,10 @@ pub fn run(args: &ModelArgs, ctx: &Context) -> Result<(), CliError> {
             return Err(CliError::Usage(format!("--sample {s}: the spacing must be a positive number of µm")));
         }
         CloudFormat::from_path(&args.out)?;
-    } else if !has_extension(&args.out, "json") {
+    } else if !MODEL_OUTPUTS.iter().any(|e| has_extension(&args.out, e)) {
         return Err(CliError::Usage(format!(
-            "{}: unsupported model output; write model JSON (.json), or use --sample with .xyz or .ply",
+            "{}: unsupported model output; write model JSON (.json), STEP (.step, .stp), a mesh (.stl, .obj, \
+             .gltf, .glb), or use --sample with a cloud format (.xyz, .ply, .pcd, .e57)",
             args.out.display()
         )));
     }
@@ -75,7 +80,17 @@ pub fn run(args: &ModelArgs, ctx: &Context) -> Result<(), CliError> {
             write_cloud(&args.out, &cloud, &CloudWriteOptions::default())?;
             summary["points"] = cloud.len().into();
         }
-        None => write_model_json(&args.out, &model)?,
+        None => {
+            if has_extension(&args.out, "json") {
+                write_model_json(&args.out, &model)?
+            } else if has_extension(&args.out, "step") || has_extension(&args.out, "stp") {
+                // Exact surfaces, in mm, for a CAD system.
+                mesometry_cad::step::write_step(&model, &args.out)?
+            } else {
+                // The tessellation, one group per feature: STL and OBJ in mm, glTF in m.
+                mesometry_formats::mesh::write_model_mesh(&args.out, &model)?
+            }
+        }
     }
     summary["seconds"] = start.elapsed().as_secs_f64().into();
     if args.json {
@@ -93,6 +108,9 @@ pub fn run(args: &ModelArgs, ctx: &Context) -> Result<(), CliError> {
     }
     Ok(())
 }
+
+/// Extensions `mesometry model --out` writes a model to.
+const MODEL_OUTPUTS: [&str; 7] = ["json", "step", "stp", "stl", "obj", "gltf", "glb"];
 
 fn has_extension(p: &Path, ext: &str) -> bool {
     p.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case(ext))

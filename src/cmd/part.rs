@@ -4,6 +4,7 @@ use crate::error::CliError;
 use clap::ValueEnum;
 use mesometry_cad::{calibration_ball, helical_spring, liga_gear, BallParams, GearParams, SpringParams};
 use mesometry_core::analysis::{ModelSource, PluginRegistry};
+use mesometry_core::exact::{exact_model_from_mesh, ExactOptions};
 use mesometry_core::Model;
 use mesometry_formats::FormatError;
 use serde::de::DeserializeOwned;
@@ -68,7 +69,12 @@ pub fn build(part: Part, overrides: &[String]) -> Result<BuiltPart, CliError> {
 
 /// A built-in part name, a model JSON path, or a file a registered importer reads
 /// (chosen by its extension).
-pub fn build_or_load_with(spec: &str, overrides: &[String], registry: &PluginRegistry) -> Result<BuiltPart, CliError> {
+pub fn build_or_load_with(
+    spec: &str,
+    overrides: &[String],
+    registry: &PluginRegistry,
+    model_units: Option<&str>,
+) -> Result<BuiltPart, CliError> {
     let path = Path::new(spec);
     if Part::from_name(spec).is_none() {
         if let Some(importer) = registry.importer_for(path) {
@@ -85,25 +91,71 @@ pub fn build_or_load_with(spec: &str, overrides: &[String], registry: &PluginReg
             return Ok(BuiltPart { model, params: serde_json::Value::Null, name: spec.into() });
         }
     }
-    build_or_load(spec, overrides)
+    build_or_load_in(spec, overrides, model_units)
 }
 
-/// A built-in part name or a model JSON path.
-pub fn build_or_load(spec: &str, overrides: &[String]) -> Result<BuiltPart, CliError> {
+/// A built-in part name or a model file — model JSON, STEP, or a mesh (STL, OBJ, glTF,
+/// GLB) — with the `--model-units` flag (mesh files only; see
+/// [`super::units::model_unit_scale`]).
+pub fn build_or_load_in(spec: &str, overrides: &[String], model_units: Option<&str>) -> Result<BuiltPart, CliError> {
+    let scale = super::units::model_unit_scale(spec, model_units)?;
     if let Some(part) = Part::from_name(spec) {
         return build(part, overrides);
     }
     let path = Path::new(spec);
-    if path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("json")) {
-        if !overrides.is_empty() {
-            return Err(CliError::Usage("--param applies to built-in parts, not to a model file".into()));
-        }
-        let model = mesometry_formats::read_model_json(path)?;
-        return Ok(BuiltPart { model, params: serde_json::Value::Null, name: spec.into() });
+    if !overrides.is_empty() {
+        return Err(CliError::Usage("--param applies to built-in parts, not to a model file".into()));
     }
-    Err(CliError::Usage(format!(
-        "--part {spec}: expected liga-gear, ball, spring or a model file (.json)"
-    )))
+    let model = load_model_file(path, scale)?;
+    Ok(BuiltPart { model, params: serde_json::Value::Null, name: spec.into() })
+}
+
+/// How far (µm) a mesh vertex may lie from the exact surface its face is given. A CAD
+/// system writes a mesh's vertices ON the exact surfaces, so they are off them only by the
+/// file's rounding: 2⁻²⁴ of the coordinates for f32 formats (STL, glTF), a few times that
+/// here to leave room for the fit. A looser tolerance would merge the facets of a curved
+/// surface the CAD model itself has as facets (the gear's involute flanks) into wrong
+/// planes and cylinders: the test `tests/register_stl_gear.rs` shows both.
+fn mesh_fit_tolerance(mesh: &mesometry_core::TriMesh) -> f64 {
+    let size = mesh.bounds().map_or(0.0, |(lo, hi)| (hi - lo).norm().max(lo.coords.amax()).max(hi.coords.amax()));
+    (8.0 * size * f64::from(f32::EPSILON) / 2.0).max(1e-4)
+}
+
+/// The model formats [`load_model_file`] reads, by extension.
+pub const MODEL_EXTENSIONS: &str = ".json, .step/.stp, .stl, .obj, .gltf/.glb";
+
+/// Reads a model file by its extension. Mesh files (`unit_scale` µm per file unit, else
+/// the format's default) are made exact where they can be: triangles merged into planar,
+/// cylindrical, conical and spherical faces ([`mesometry_core::exact`]); their features
+/// come from a sidecar `FILE.features.json` when there is one, else from the file's groups
+/// (OBJ groups, glTF nodes, STL solids) when it has more than one.
+pub fn load_model_file(path: &Path, unit_scale: Option<f64>) -> Result<Model, CliError> {
+    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).unwrap_or_default();
+    match ext.as_str() {
+        "json" => Ok(mesometry_formats::read_model_json(path)?),
+        "step" | "stp" => Ok(mesometry_cad::step::read_step(path)?.0),
+        "stl" | "obj" | "gltf" | "glb" => {
+            let lm = mesometry_formats::mesh::read_mesh(path, &mesometry_formats::mesh::MeshReadOptions { unit_scale })?;
+            let sidecar = path.with_extension(format!("{ext}.features.json"));
+            let (features, names) = if sidecar.is_file() {
+                let labels = mesometry_formats::mesh::read_feature_labels(&sidecar)?;
+                (labels.triangle_features(&lm)?, labels.names().to_vec())
+            } else if lm.groups.len() > 1 {
+                (lm.mesh.face_ids.iter().map(|&g| Some(g)).collect(), lm.groups.clone())
+            } else {
+                (Vec::new(), Vec::new())
+            };
+            let name = path.file_stem().map_or("mesh".into(), |s| s.to_string_lossy().into_owned());
+            let opts = ExactOptions { tolerance: mesh_fit_tolerance(&lm.mesh), ..Default::default() };
+            let (model, _) = exact_model_from_mesh(&lm.mesh, &features, &names, &name, &opts)
+                .map_err(|e| CliError::Usage(format!("{}: cannot make exact faces from the mesh: {e}", path.display())))?;
+            Ok(model)
+        }
+        _ => Err(CliError::Usage(format!(
+            "{}: expected liga-gear, ball, spring or a model file ({MODEL_EXTENSIONS})",
+            path.display()
+        ))),
+    }
 }
 
 fn to_json<T: Serialize>(p: &T) -> serde_json::Value {

@@ -1,15 +1,16 @@
 //! `mesometry register`: align a cloud to a model's exact surfaces.
-use super::part::build_or_load;
+use super::part::build_or_load_in;
 use crate::error::CliError;
 use crate::output::{print_json, Context};
 use clap::{Args, ValueEnum};
 use mesometry_core::index::ModelIndex;
 use mesometry_core::register::fine::{register, RegisterOptions, Registration};
 use mesometry_core::register::{coarse_align, CoarseOptions};
-use mesometry_core::{Model, PointCloud, Units};
-use mesometry_formats::{read_cloud, CloudReadOptions};
+use super::units::{cloud_read_options, unit_mismatch_warning};
+use mesometry_core::{Model, PointCloud};
+use mesometry_formats::read_cloud;
 use nalgebra::Isometry3;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// How registration starts.
@@ -31,9 +32,14 @@ pub struct RegisterArgs {
     /// The nominal model: a model JSON, or a built-in part (liga-gear, ball, spring).
     #[arg(long)]
     pub model: String,
-    /// Length unit of the cloud's coordinates: um, mm, m or in.
-    #[arg(long, default_value = "um", value_name = "UNIT")]
-    pub cloud_units: String,
+    /// Length unit of the cloud's coordinates: um, mm, m or in [default: um; E57 files: m,
+    /// as their specification says].
+    #[arg(long, value_name = "UNIT")]
+    pub cloud_units: Option<String>,
+    /// Length unit of a mesh model file (STL, OBJ; default mm; glTF m). A model JSON and
+    /// the built-in parts are in µm by definition: only `um` is accepted for them.
+    #[arg(long, value_name = "UNIT")]
+    pub model_units: Option<String>,
     /// Initial alignment.
     #[arg(long, value_enum, default_value_t = Init::Auto)]
     pub init: Init,
@@ -101,34 +107,35 @@ pub fn matrix_rows(t: &Isometry3<f64>) -> [[f64; 4]; 4] {
 
 /// Reads a cloud with a unit given on the command line.
 pub fn read_cloud_with_units(path: &PathBuf, units: &str) -> Result<PointCloud, CliError> {
-    let u = Units::parse(units).ok_or_else(|| CliError::Usage(format!("--cloud-units {units}: expected um, mm, m or in")))?;
-    let c = read_cloud(path, &CloudReadOptions { unit_scale: u.to_micrometres(), ..Default::default() })?;
+    read_cloud_in_units(path, Some(units))
+}
+
+/// Reads a cloud for registration in the unit `--cloud-units` gives (`None`: the
+/// format's default — µm, E57 metres), with at least 6 points.
+pub fn read_cloud_in_units(path: &Path, cloud_units: Option<&str>) -> Result<PointCloud, CliError> {
+    let c = read_cloud(path, &cloud_read_options(cloud_units)?)?;
     if c.len() < 6 {
         return Err(CliError::Usage(format!("{}: {} points; registration needs at least 6", path.display(), c.len())));
     }
     Ok(c)
 }
 
-/// Warns when cloud and model differ in size by about 10³ — a unit mistake.
+/// Warns when cloud and model differ in size by about 10³ — a unit mistake — naming the
+/// `--cloud-units` value that would fix it ([`unit_mismatch_warning`]).
 pub fn warn_on_unit_mismatch(cloud: &PointCloud, model: &Model) {
     let size = |b: Option<(mesometry_core::Point3, mesometry_core::Point3)>| b.map_or(0.0, |(lo, hi)| (hi - lo).norm());
-    let (c, m) = (size(cloud.bounds()), size(model.mesh.bounds()));
-    if c > 0.0 && m > 0.0 {
-        let r = c / m;
-        if !(0.03..=30.0).contains(&r) {
-            eprintln!(
-                "mesometry: warning: the cloud is {r:.3e} times the size of the model ({c:.4} vs {m:.4} µm across); \
-                 if its unit is not µm, say so with --cloud-units mm|m|in"
-            );
-        }
+    if let Some(w) = unit_mismatch_warning(size(cloud.bounds()), size(model.mesh.bounds()), "the model") {
+        eprintln!("{w}");
     }
 }
 
 /// Runs `mesometry register`.
 pub fn run(args: &RegisterArgs, ctx: &Context) -> Result<(), CliError> {
     let start = Instant::now();
-    let cloud = read_cloud_with_units(&args.cloud, &args.cloud_units)?;
-    let model = build_or_load(&args.model, &[])?.model;
+    // Some(µm per unit) for a mesh model file, for its importer; model JSON and built-in
+    // parts are µm by definition (a unit other than um is refused here).
+    let cloud = read_cloud_in_units(&args.cloud, args.cloud_units.as_deref())?;
+    let model = build_or_load_in(&args.model, &[], args.model_units.as_deref())?.model;
     warn_on_unit_mismatch(&cloud, &model);
     let spinner = ctx.spinner("registering");
     let index = ModelIndex::new(&model)?;

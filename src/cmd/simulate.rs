@@ -1,6 +1,6 @@
 //! `mesometry simulate`: the virtual DVI instrument — render a model in a pose into a
 //! stack of block-face sections, with the truth every later measurement is checked against.
-use super::part::build_or_load;
+use super::part::build_or_load_in;
 use crate::error::CliError;
 use crate::output::{print_json, Context};
 use clap::{Args, ValueEnum};
@@ -36,6 +36,10 @@ pub struct SimulateArgs {
     /// Override a built-in part's parameter, KEY=VALUE (see `mesometry model --help`).
     #[arg(long = "param", value_name = "KEY=VALUE")]
     pub params: Vec<String>,
+    /// Length unit of a mesh model file (STL, OBJ; default mm; glTF m). A model JSON and
+    /// the built-in parts are in µm by definition: only `um` is accepted for them.
+    #[arg(long, value_name = "UNIT")]
+    pub model_units: Option<String>,
     /// Output stack: a folder of TIFF sections (created), a multi-page `.tif`, or `.nrrd`.
     #[arg(long)]
     pub out: PathBuf,
@@ -116,6 +120,9 @@ fn parse_scale_error(s: &str) -> Result<[f64; 3], CliError> {
 /// Runs `mesometry simulate`.
 pub fn run(args: &SimulateArgs, ctx: &Context) -> Result<(), CliError> {
     let start = Instant::now();
+    // The unit flag is checked before anything else (model JSON and built-in parts are µm
+    // by definition: a unit other than um is refused); the model reads it again.
+    super::units::model_unit_scale(&args.part, args.model_units.as_deref())?;
     for (name, v) in [("--pixel", args.pixel), ("--slice", args.slice)] {
         if !(v.is_finite() && v > 0.0) {
             return Err(CliError::Usage(format!("{name} {v}: must be a positive number of µm")));
@@ -144,7 +151,7 @@ pub fn run(args: &SimulateArgs, ctx: &Context) -> Result<(), CliError> {
     if args.sections == Some(0) {
         return Err(CliError::Usage("--sections 0: expected a positive number of sections".into()));
     }
-    let built = build_or_load(&args.part, &args.params)?;
+    let built = build_or_load_in(&args.part, &args.params, args.model_units.as_deref())?;
     let model = &built.model;
     let pose = match args.pose {
         Pose::Identity => nalgebra::Isometry3::identity(),

@@ -6,13 +6,20 @@ use std::process::{Command, Output};
 
 /// Runs `mesometry` with `args`.
 pub fn mesometry(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mesometry")).args(args).output().expect("run mesometry")
+    Command::new(env!("CARGO_BIN_EXE_mesometry"))
+        .args(args)
+        .output()
+        .expect("run mesometry")
 }
 
 /// Runs `mesometry`, asserts success, returns stdout parsed as JSON when `--json` was given.
 pub fn mesometry_ok(args: &[&str]) -> serde_json::Value {
     let o = mesometry(args);
-    assert!(o.status.success(), "mesometry {args:?} failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "mesometry {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     serde_json::from_slice(&o.stdout).unwrap_or(serde_json::Value::Null)
 }
 

@@ -59,7 +59,7 @@ impl Problem<3> for CircleProblem {
         out.extend(self.xy.iter().map(|q| (q - s.0).norm() - s.1));
         true
     }
-    fn linearise(&self, s: &Self::State, f: &mut dyn FnMut(f64, &SVector<f64, 3>)) {
+    fn linearise(&self, s: &Self::State, f: &mut impl FnMut(f64, &SVector<f64, 3>)) {
         for q in &self.xy {
             let d = q - s.0;
             let l = d.norm();

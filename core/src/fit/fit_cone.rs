@@ -1,8 +1,10 @@
 //! L2 cone: starts from the axis search and from the cylinder fit, then
 //! Levenberg–Marquardt in a parametrisation regular at half-angle 0.
-use super::fit_cylinder::{axis_candidates, best_cylinder};
+use super::fit_cylinder::{axis_candidates, SKIP_FACTOR, START_POINTS};
 use super::lsq::{covariance, minimise, Problem, Solution};
-use super::{check_points, complete_basis, principal, residual_variance, rms, spread, subsample, DEGENERATE_REL};
+use super::{
+    check_points, complete_basis, principal, residual_variance, rms, spread, subsample, Principal, DEGENERATE_REL,
+};
 use crate::error::CoreError;
 use crate::{Point3, Vector3};
 use nalgebra::{DMatrix, SVector};
@@ -42,6 +44,8 @@ pub struct ConeFit {
     pub covariance: DMatrix<f64>,
     /// The two directions ⟂ the axis the covariance refers to.
     pub axes: [Vector3; 2],
+    /// Levenberg–Marquardt iterations of the final refinement (on all points).
+    pub iterations: usize,
 }
 
 impl ConeFit {
@@ -90,7 +94,7 @@ impl Problem<6> for ConeProblem<'_> {
         }));
         true
     }
-    fn linearise(&self, s: &ConeState, f: &mut dyn FnMut(f64, &SVector<f64, 6>)) {
+    fn linearise(&self, s: &ConeState, f: &mut impl FnMut(f64, &SVector<f64, 6>)) {
         // Local frame: axis along z through `point`; parameters (a0, b0, α, β, r0, ψ):
         // axis through (a0, b0, 0) with direction ∝ (α, β, 1); residual
         // (ρ − r0)·cos ψ − z·sin ψ, regular at ψ = 0.
@@ -172,65 +176,37 @@ fn start_from_axis(points: &[Point3], point: &Point3, dir: &Vector3) -> Option<C
     Some(ConeState { point: *point, dir, r0, psi: t.atan() })
 }
 
-/// Fits a least-squares cone (needs 6 points, not all coplanar).
-///
-/// No starting values: starts come from the axis-direction search with an algebraic
-/// cone fit per direction (good for wide cones) and from the L2 cylinder with a linear
-/// fit of radius against axial position (good for nearly cylindrical walls, e.g. a
-/// 0.3° draft); each is refined by Levenberg–Marquardt in the parametrisation
-/// (axis point, direction, radius at the point, half-angle), regular at half-angle 0,
-/// and the lowest converged sum of squares is kept.
-///
-/// # Example
-/// ```
-/// use mesometry_core::fit::fit_cone;
-/// use mesometry_core::Point3;
-/// // Cone about z with radius 10 + z·tan 30° for z in [0, 10].
-/// let t = 30f64.to_radians().tan();
-/// let pts: Vec<Point3> = (0..80).map(|i| {
-///     let (a, z) = (i as f64 * 0.45, (i % 11) as f64);
-///     Point3::new((10.0 + z * t) * a.cos(), (10.0 + z * t) * a.sin(), z)
-/// }).collect();
-/// let c = fit_cone(&pts).unwrap();
-/// assert!((c.apex_angle_deg() - 60.0).abs() < 1e-9);
-/// assert!(c.direction.z > 0.999_999);
-/// ```
-pub fn fit_cone(points: &[Point3]) -> Result<ConeFit, CoreError> {
+/// Sum of squared orthogonal residuals of a cone state (∞ outside the valid domain).
+fn cone_cost(points: &[Point3], s: &ConeState) -> f64 {
+    if s.psi.is_nan() || s.psi.abs() >= MAX_PSI {
+        return f64::INFINITY;
+    }
+    let (sn, cs) = s.psi.sin_cos();
+    points
+        .iter()
+        .map(|p| {
+            let w = p - s.point;
+            let z = w.dot(&s.dir);
+            let e = ((w - s.dir * z).norm() - s.r0) * cs - z * sn;
+            e * e
+        })
+        .sum()
+}
+
+/// Principal frame and length scale of a cone's points, or a typed error for coplanar
+/// data.
+fn cone_frame(points: &[Point3]) -> Result<(Principal, f64), CoreError> {
     check_points(points, 6)?;
     let pr = principal(points);
     if pr.values[0] <= DEGENERATE_REL * pr.values[2] {
         return Err(CoreError::Degenerate("cone fit: the points are coplanar (or collinear)".into()));
     }
-    let n = points.len();
-    let scale = (pr.values.iter().sum::<f64>() / n as f64).sqrt();
-    let large = n > 3000;
-    let sub = if large { subsample(points, 2000) } else { Vec::new() };
-    let work: &[Point3] = if large { &sub } else { points };
+    let scale = (pr.values.iter().sum::<f64>() / points.len() as f64).sqrt();
+    Ok((pr, scale))
+}
 
-    let mut starts: Vec<ConeState> = axis_candidates(points, &pr, scale, true, 5)
-        .into_iter()
-        .map(|c| ConeState { point: c.point, dir: c.direction, r0: c.radius, psi: c.tan.atan() })
-        .collect();
-    if let Ok(cyl) = best_cylinder(points, &pr, scale) {
-        if let Some(s) = start_from_axis(work, &cyl.state.point, &cyl.state.dir) {
-            starts.push(s);
-        }
-    }
-    let mut best: Option<Solution<ConeState, 6>> = None;
-    let mut last_err = None;
-    for s in starts {
-        match refine(work, pr.centroid, scale, s) {
-            Ok(sol) => {
-                if best.as_ref().is_none_or(|b| sol.cost < b.cost) {
-                    best = Some(sol);
-                }
-            }
-            Err(e) => last_err = Some(e),
-        }
-    }
-    let best = best
-        .ok_or_else(|| last_err.unwrap_or_else(|| CoreError::NoConvergence("cone fit: no start converged".into())))?;
-    let sol = if large { refine(points, pr.centroid, scale, best.state)? } else { best };
+/// The reported cone of a converged solution: residual statistics and covariance.
+fn cone_output(n: usize, sol: Solution<ConeState, 6>) -> Result<ConeFit, CoreError> {
     let s = sol.state;
     let s2 = residual_variance(&sol.residuals, 6);
     let cov = covariance(&sol.jtj, s2, "cone fit")?;
@@ -249,6 +225,160 @@ pub fn fit_cone(points: &[Point3]) -> Result<ConeFit, CoreError> {
         direction_sigma_rad: (cov[(2, 2)] + cov[(3, 3)]).sqrt(),
         covariance: DMatrix::from_fn(6, 6, |i, j| cov[(i, j)]),
         axes: [u, v],
+        iterations: sol.iterations,
         residuals: sol.residuals,
     })
+}
+
+/// Fits a least-squares cone (needs 6 points, not all coplanar).
+///
+/// No starting values: one search of axis directions (a coarse hemisphere grid in the
+/// principal frame, the best few grid directions refined locally, on a subsample)
+/// supplies two kinds of start: directions scored by an algebraic cone fit (good for
+/// wide cones), and directions scored by an algebraic circle fit — the cylinder
+/// search's axes — with a linear fit of radius against axial position (good for nearly
+/// cylindrical walls, e.g. a 0.3° draft). The starts are refined by Levenberg–Marquardt
+/// in the parametrisation (axis point, direction, radius at the point, half-angle),
+/// regular at half-angle 0, best start first, skipping starts whose sum of squares is
+/// far above the best refined one; the lowest sum of squares is kept (refined on all
+/// points for large sets). When the nominal cone is known (a registered part),
+/// [`fit_cone_from`] refines from it directly.
+///
+/// # Example
+/// ```
+/// use mesometry_core::fit::fit_cone;
+/// use mesometry_core::Point3;
+/// // Cone about z with radius 10 + z·tan 30° for z in [0, 10].
+/// let t = 30f64.to_radians().tan();
+/// let pts: Vec<Point3> = (0..80).map(|i| {
+///     let (a, z) = (i as f64 * 0.45, (i % 11) as f64);
+///     Point3::new((10.0 + z * t) * a.cos(), (10.0 + z * t) * a.sin(), z)
+/// }).collect();
+/// let c = fit_cone(&pts).unwrap();
+/// assert!((c.apex_angle_deg() - 60.0).abs() < 1e-9);
+/// assert!(c.direction.z > 0.999_999);
+/// ```
+pub fn fit_cone(points: &[Point3]) -> Result<ConeFit, CoreError> {
+    let (pr, scale) = cone_frame(points)?;
+    let n = points.len();
+    let large = n > 3 * START_POINTS;
+    let sub = if large { subsample(points, START_POINTS) } else { Vec::new() };
+    let work: &[Point3] = if large { &sub } else { points };
+
+    // Starts with their sums of squares on `work`.
+    let mut starts: Vec<(f64, ConeState)> = Vec::new();
+    let (cones, _) = axis_candidates(points, &pr, scale, true, 3);
+    for c in cones {
+        let s = ConeState { point: c.point, dir: c.direction, r0: c.radius, psi: c.tan.atan() };
+        starts.push((cone_cost(work, &s), s));
+    }
+    let (axes, _) = axis_candidates(points, &pr, scale, false, 2);
+    for c in axes {
+        if let Some(s) = start_from_axis(work, &c.point, &c.direction) {
+            starts.push((cone_cost(work, &s), s));
+        }
+    }
+    starts.retain(|(c, _)| c.is_finite());
+    starts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut best: Option<Solution<ConeState, 6>> = None;
+    let mut last_err = None;
+    for (cost, s) in starts {
+        if best.as_ref().is_some_and(|b| cost > SKIP_FACTOR * b.cost) {
+            break; // sorted by cost: the rest are worse still
+        }
+        match refine(work, pr.centroid, scale, s) {
+            Ok(sol) => {
+                if best.as_ref().is_none_or(|b| sol.cost < b.cost) {
+                    best = Some(sol);
+                }
+            }
+            Err(e) => last_err = Some(e),
+        }
+    }
+    let best = best
+        .ok_or_else(|| last_err.unwrap_or_else(|| CoreError::NoConvergence("cone fit: no start converged".into())))?;
+    let sol = if large { refine(points, pr.centroid, scale, best.state)? } else { best };
+    cone_output(n, sol)
+}
+
+/// A start for [`fit_cone_from`]: typically the nominal cone (or cylinder, half-angle 0)
+/// of a feature in the measured points' frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConeStart {
+    /// A point of the axis (any; the fit reports the one nearest the data centroid).
+    pub point: Point3,
+    /// Axis direction (need not be unit).
+    pub direction: Vector3,
+    /// Radius of the cone in the plane through `point` ⟂ the axis.
+    pub radius_at_point: f64,
+    /// Signed half-angle (rad): the radius grows along `direction` when positive,
+    /// shrinks when negative; `|half_angle| < 89.9°`.
+    pub half_angle: f64,
+}
+
+impl From<&ConeFit> for ConeStart {
+    fn from(f: &ConeFit) -> Self {
+        ConeStart {
+            point: f.point,
+            direction: f.direction,
+            radius_at_point: f.radius_at_point,
+            half_angle: f.half_angle,
+        }
+    }
+}
+
+/// Least-squares cone refined from a given start (needs 6 points, not coplanar):
+/// Levenberg–Marquardt on the same orthogonal residuals, in the same parametrisation
+/// (regular at half-angle 0, so a nominal cylinder is a valid start), with the same
+/// outputs, residuals and covariance as [`fit_cone`], but no axis search. The reported
+/// direction points towards increasing radius, the half-angle is ≥ 0, as for
+/// [`fit_cone`].
+///
+/// For callers who know the nominal surface — analyses of a registered part, whose
+/// nominal drafted wall is within a fraction of its radius and a few degrees of the
+/// measured one. It converges to the least-squares minimum whose basin contains the
+/// start; far from the data it may find a worse local minimum or none. Without a
+/// nominal, [`fit_cone`] is the choice: it needs no start and finds the global minimum of
+/// the partial arcs met in practice.
+///
+/// Errors: too few or non-finite points, a non-finite start, a zero-length direction or
+/// `|half_angle| ≥ 89.9°` ([`CoreError::InvalidInput`]), coplanar data
+/// ([`CoreError::Degenerate`]), no convergence.
+///
+/// # Example
+/// ```
+/// use mesometry_core::fit::{fit_cone_from, ConeStart};
+/// use mesometry_core::{Point3, Vector3};
+/// // A 60° arc of the wall r = 150 + z·tan 0.3° about z, from a nominal cylinder 1 µm off.
+/// let t = 0.3_f64.to_radians().tan();
+/// let pts: Vec<Point3> = (0..400).map(|i| {
+///     let (a, z) = (i as f64 * 0.0026, (i * 37 % 150) as f64);
+///     Point3::new((150.0 + z * t) * a.cos(), (150.0 + z * t) * a.sin(), z)
+/// }).collect();
+/// let nominal = ConeStart { point: Point3::origin(), direction: Vector3::z(), radius_at_point: 151.0, half_angle: 0.0 };
+/// let c = fit_cone_from(&pts, &nominal).unwrap();
+/// assert!((c.half_angle.to_degrees() - 0.3).abs() < 1e-9);
+/// assert!(c.direction.z > 0.0);
+/// assert!(c.form_error < 1e-9);
+/// ```
+pub fn fit_cone_from(points: &[Point3], start: &ConeStart) -> Result<ConeFit, CoreError> {
+    let (pr, scale) = cone_frame(points)?;
+    let finite = start.point.iter().chain(start.direction.iter()).all(|c| c.is_finite())
+        && start.radius_at_point.is_finite()
+        && start.half_angle.is_finite();
+    let norm = start.direction.norm();
+    if !finite || norm == 0.0 || start.half_angle.abs() >= MAX_PSI {
+        return Err(CoreError::InvalidInput(format!(
+            "cone fit: invalid start (point {:?}, direction {:?}, radius {}, half-angle {} rad)",
+            start.point, start.direction, start.radius_at_point, start.half_angle
+        )));
+    }
+    let (dir, psi) = if start.half_angle < 0.0 {
+        (-start.direction / norm, -start.half_angle)
+    } else {
+        (start.direction / norm, start.half_angle)
+    };
+    let s = ConeState { point: start.point, dir, r0: start.radius_at_point, psi };
+    let sol = refine(points, pr.centroid, scale, s)?;
+    cone_output(points.len(), sol)
 }

@@ -48,7 +48,7 @@ impl Problem<4> for SphereProblem<'_> {
         out.extend(self.points.iter().map(|p| (p - s.0).norm() - s.1));
         true
     }
-    fn linearise(&self, s: &Self::State, f: &mut dyn FnMut(f64, &SVector<f64, 4>)) {
+    fn linearise(&self, s: &Self::State, f: &mut impl FnMut(f64, &SVector<f64, 4>)) {
         for p in self.points {
             let d = p - s.0;
             let l = d.norm();

@@ -21,7 +21,7 @@ pub(crate) trait Problem<const P: usize> {
     fn residuals(&self, s: &Self::State, out: &mut Vec<f64>) -> bool;
     /// Calls `f(residual, jacobian_row)` for every point, Jacobian in the local
     /// parametrisation about `s`.
-    fn linearise(&self, s: &Self::State, f: &mut dyn FnMut(f64, &SVector<f64, P>));
+    fn linearise(&self, s: &Self::State, f: &mut impl FnMut(f64, &SVector<f64, P>));
     /// The state for local parameters `delta` about `s`, re-normalised (unit
     /// directions, axis point nearest the centroid, …).
     fn apply(&self, s: &Self::State, delta: &SVector<f64, P>) -> Self::State;
@@ -50,6 +50,8 @@ pub(crate) struct Solution<S, const P: usize> {
     pub jtj: SMatrix<f64, P, P>,
     /// Sum of squared residuals.
     pub cost: f64,
+    /// Levenberg–Marquardt iterations (accepted steps) taken from the start.
+    pub iterations: usize,
 }
 
 /// Normal equations `JᵀJ`, `Jᵀr`, `Σr²` about `s`.
@@ -184,12 +186,17 @@ pub(crate) fn minimise<const P: usize, Pr: Problem<P>>(
         return Err(CoreError::NoConvergence(format!("{what}: non-finite residuals at the start")));
     }
     let (mut previous, mut stagnant) = (f64::INFINITY, 0);
-    for _ in 0..MAX_ITER {
+    for iteration in 0..MAX_ITER {
         let (d, a_hat, g_hat) = scaled(&a, &g);
         let decrement = gauss_newton(&a, &g).map_or(f64::INFINITY, |(_, dec)| dec);
         let rn = cost.sqrt();
         if decrement <= 1e-12 * rn + 1e-15 * abs {
-            return finish(pr, state, what);
+            if iteration > 0 {
+                // `trial` and `a` hold the residuals and `JᵀJ` of the accepted state: the
+                // values `finish` would recompute, bit for bit.
+                return Ok(Solution { state, residuals: trial, jtj: a, cost, iterations: iteration });
+            }
+            return finish(pr, state, what, iteration);
         }
         // Rounding floor of ‖r‖ at this state (scale-aware: the magnitude of the
         // operands of the residuals, not the spread of the data).
@@ -201,11 +208,11 @@ pub(crate) fn minimise<const P: usize, Pr: Problem<P>>(
         let loose = at_floor || unresolvable || decrement <= 1e-6 * rn + 1e-13 * abs;
         if at_floor {
             // A zero residual (to rounding) is a minimum: no step can improve it.
-            return finish(pr, polish(pr, state, decrement), what);
+            return finish(pr, polish(pr, state, decrement), what, iteration);
         }
         stagnant = if loose && decrement > 0.9 * previous { stagnant + 1 } else { 0 };
         if stagnant >= 3 {
-            return finish(pr, polish(pr, state, decrement), what);
+            return finish(pr, polish(pr, state, decrement), what, iteration);
         }
         previous = decrement;
         // Raise λ until a step lowers the cost.
@@ -235,7 +242,7 @@ pub(crate) fn minimise<const P: usize, Pr: Problem<P>>(
             // No step lowers the cost: at the minimum up to rounding, unless a full
             // Gauss–Newton step would still clearly change the residuals.
             if loose {
-                return finish(pr, polish(pr, state, decrement), what);
+                return finish(pr, polish(pr, state, decrement), what, iteration);
             }
             if decrement.is_infinite() {
                 return Err(CoreError::Degenerate(format!("{what}: the data do not determine all parameters")));
@@ -252,13 +259,14 @@ fn finish<const P: usize, Pr: Problem<P>>(
     pr: &Pr,
     state: Pr::State,
     what: &str,
+    iterations: usize,
 ) -> Result<Solution<Pr::State, P>, CoreError> {
     let mut residuals = Vec::with_capacity(pr.len());
     if !pr.residuals(&state, &mut residuals) {
         return Err(CoreError::NoConvergence(format!("{what}: converged outside the valid domain")));
     }
     let (jtj, _, cost) = normal_equations(pr, &state);
-    Ok(Solution { state, residuals, jtj, cost })
+    Ok(Solution { state, residuals, jtj, cost, iterations })
 }
 
 /// `σ̂² (JᵀJ)⁻¹`, or [`CoreError::Degenerate`] when `JᵀJ` is singular (parameters the

@@ -3,19 +3,26 @@
 //! Each `fit_*` function takes a measured point set and returns the element that
 //! minimises the sum of squared orthogonal distances (the ISO 10360-6 "Gaussian"
 //! association), its form error and the standard uncertainties of its parameters. No
-//! starting values are needed: every fit finds its own start and is equivariant under
-//! rigid motions of the data (move the points, the element moves with them).
+//! starting values are needed (the `*_from` variants accept one): every fit finds its
+//! own start and is equivariant under rigid motions of the data (move the points, the
+//! element moves with them).
 //!
 //! * [`fit_plane`], [`fit_line`]: centroid plus an eigenvector of the scatter matrix —
 //!   the exact L2 solution, no iteration.
 //! * [`fit_circle`]: the NIST 3-D convention — L2 plane, projection onto it, then a 2-D
 //!   orthogonal-distance circle (algebraic Kåsa start, Levenberg–Marquardt refinement).
 //! * [`fit_sphere`]: algebraic start, Levenberg–Marquardt.
-//! * [`fit_cylinder`], [`fit_cone`]: a search of axis directions over a hemisphere (in
-//!   the data's principal frame) scored by an algebraic fit of the projected points,
-//!   then Levenberg–Marquardt on the full problem in the local axis-aligned
-//!   parametrisation of Forbes (NPL report DITC 140/89), which stays regular for any
-//!   axis direction and, for the cone, at half-angle 0.
+//! * [`fit_cylinder`], [`fit_cone`]: a search of axis directions (a coarse hemisphere
+//!   grid in the data's principal frame, the best few grid directions refined locally)
+//!   scored by an algebraic fit of the projected points of a subsample, then
+//!   Levenberg–Marquardt on the full problem in the local axis-aligned parametrisation
+//!   of Forbes (NPL report DITC 140/89), which stays regular for any axis direction and,
+//!   for the cone, at half-angle 0.
+//! * [`fit_cylinder_from`], [`fit_cone_from`]: the same Levenberg–Marquardt refinement
+//!   (same residuals, outputs and covariance) from a given start — for callers who know
+//!   the nominal surface, e.g. analyses of a registered part. Without a nominal the
+//!   unseeded fits are the choice: a seeded fit only finds the minimum whose basin holds
+//!   its start.
 //!
 //! Residuals are signed orthogonal distances: positive outside a sphere, cylinder or
 //! cone, positive along the normal of a plane; for a line they are (unsigned) distances
@@ -58,8 +65,8 @@ mod lsq;
 mod tests;
 
 pub use fit_circle::{fit_circle, CircleFit};
-pub use fit_cone::{fit_cone, ConeFit};
-pub use fit_cylinder::{fit_cylinder, CylinderFit};
+pub use fit_cone::{fit_cone, fit_cone_from, ConeFit, ConeStart};
+pub use fit_cylinder::{fit_cylinder, fit_cylinder_from, CylinderFit, CylinderStart};
 pub use fit_line::{fit_line, LineFit};
 pub use fit_plane::{fit_plane, PlaneFit};
 pub use fit_sphere::{fit_sphere, SphereFit};

@@ -326,6 +326,87 @@ fn large_cloud_takes_the_subsampled_path() {
     println!("1e5 points: cylinder {dt:?}, cone {dt2:?}");
 }
 
+/// The seeded fits minimise the same sum of squares as the unseeded ones: from a
+/// nominal-like start (radius 2 µm off, axis 1° tilted and 3 µm shifted, a nominal
+/// cylinder for a drafted cone) they reach the unseeded minimum, with the same outputs.
+/// Exact data first (truth to rounding), then noisy data (same minimum as the search).
+///
+/// Tolerances: two converged Levenberg–Marquardt runs from different starts agree to
+/// their convergence tolerance (decrement ≤ 1e-12‖r‖ or the rounding floor): on these
+/// 160°–300° arcs of radius 100 that is ≲ 1e-10 µm / 1e-11 rad; 1e-8 µm / 1e-9 rad leave
+/// margin, 5 orders below the noise-limited uncertainties (~1e-3 µm, ~1e-5 rad), and a
+/// different minimum would differ by far more.
+#[test]
+fn seeded_fits_reach_the_unseeded_minimum() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let (o, w, e1, _) = frame();
+    let tilt = 1f64.to_radians();
+    let nominal_dir = (w * tilt.cos() + e1 * tilt.sin()).normalize();
+    let nominal_point = o + e1 * 3.0;
+    for sigma in [0.0, 0.2] {
+        let cyl = axial_points(100.0, 0.0, 161.0, &BORE_ARCS, 3000, sigma, &mut rng);
+        let start = CylinderStart { point: nominal_point, direction: -nominal_dir * 7.0, radius: 102.0 };
+        let a = fit_cylinder_from(&cyl, &start).unwrap();
+        let b = fit_cylinder(&cyl).unwrap();
+        assert!((a.radius - b.radius).abs() < 1e-8, "radius {} vs {}", a.radius, b.radius);
+        assert!(angle(&a.direction, &b.direction) < 1e-9);
+        assert!((a.point - b.point).norm() < 1e-8);
+        // Sigmas: relative for noisy data; exact data's σ̂ is rounding noise (< 1e-12).
+        assert!((a.radius_sigma - b.radius_sigma).abs() <= 1e-6 * b.radius_sigma + 1e-12);
+        assert_eq!(a.residuals.len(), cyl.len());
+        assert!(a.residuals.iter().zip(&b.residuals).all(|(x, y)| (x - y).abs() < 1e-8));
+        if sigma == 0.0 {
+            assert!((a.radius - 100.0).abs() < 1e-9 && angle(&a.direction, &w) < 1e-11 && a.form_error < 1e-9);
+        }
+        // A 0.4° drafted wall (150° arc) from a nominal cylinder, and from a start whose
+        // direction points the other way (negative half-angle).
+        let psi = 0.4f64.to_radians();
+        let cone = axial_points(100.0, psi, 161.0, &[(0.0, 150.0)], 3000, sigma, &mut rng);
+        let b = fit_cone(&cone).unwrap();
+        for start in [
+            ConeStart { point: nominal_point, direction: nominal_dir, radius_at_point: 102.0, half_angle: 0.0 },
+            ConeStart { point: nominal_point, direction: -nominal_dir, radius_at_point: 102.0, half_angle: -psi },
+        ] {
+            let a = fit_cone_from(&cone, &start).unwrap();
+            assert!((a.half_angle - b.half_angle).abs() < 1e-9, "ψ {} vs {}", a.half_angle, b.half_angle);
+            assert!(a.direction.dot(&b.direction) > 1.0 - 1e-15, "direction towards increasing radius");
+            assert!((a.radius_at_point - b.radius_at_point).abs() < 1e-8);
+            assert!((a.point - b.point).norm() < 1e-8);
+            assert!((a.half_angle_sigma - b.half_angle_sigma).abs() <= 1e-6 * b.half_angle_sigma + 1e-12);
+            if sigma == 0.0 {
+                assert!((a.half_angle - psi).abs() < 1e-11 && a.direction.dot(&w) > 1.0 - 1e-15);
+            }
+        }
+    }
+}
+
+/// Invalid starts of the seeded fits are typed errors, not panics or NaN fits.
+#[test]
+fn seeded_fits_reject_invalid_starts() {
+    let mut rng = ChaCha8Rng::seed_from_u64(22);
+    let pts = axial_points(100.0, 0.0, 161.0, &BORE_ARCS, 200, 0.0, &mut rng);
+    let (o, w, _, _) = frame();
+    let bad_cyl = [
+        CylinderStart { point: o, direction: Vector3::zeros(), radius: 100.0 },
+        CylinderStart { point: o, direction: w, radius: -1.0 },
+        CylinderStart { point: o, direction: w, radius: f64::NAN },
+        CylinderStart { point: Point3::new(f64::INFINITY, 0.0, 0.0), direction: w, radius: 100.0 },
+    ];
+    for s in bad_cyl {
+        assert!(matches!(fit_cylinder_from(&pts, &s), Err(CoreError::InvalidInput(_))), "{s:?}");
+    }
+    let bad_cone = [
+        ConeStart { point: o, direction: Vector3::zeros(), radius_at_point: 100.0, half_angle: 0.0 },
+        ConeStart { point: o, direction: w, radius_at_point: 100.0, half_angle: 1.6 },
+        ConeStart { point: o, direction: w, radius_at_point: f64::NAN, half_angle: 0.0 },
+    ];
+    for s in bad_cone {
+        assert!(matches!(fit_cone_from(&pts, &s), Err(CoreError::InvalidInput(_))), "{s:?}");
+    }
+    let good = CylinderStart { point: o, direction: w, radius: 100.0 };
+    assert!(matches!(fit_cylinder_from(&pts[..4], &good), Err(CoreError::TooFewPoints { need: 5, got: 4 })));
+}
+
 fn motion(ax: [f64; 3], ang: f64, t: [f64; 3]) -> (Rotation3<f64>, Vector3) {
     let axis = Unit::new_normalize(Vector3::new(ax[0], ax[1], ax[2]));
     (Rotation3::from_axis_angle(&axis, ang), Vector3::new(t[0], t[1], t[2]))
@@ -531,7 +612,7 @@ impl lsq::Problem<1> for Offsets {
         out.extend(self.a.iter().zip(&self.b).map(|(a, b)| (a + x) - b));
         true
     }
-    fn linearise(&self, x: &f64, f: &mut dyn FnMut(f64, &nalgebra::SVector<f64, 1>)) {
+    fn linearise(&self, x: &f64, f: &mut impl FnMut(f64, &nalgebra::SVector<f64, 1>)) {
         for (a, b) in self.a.iter().zip(&self.b) {
             f((a + x) - b, &nalgebra::SVector::<f64, 1>::new(1.0));
         }

@@ -219,7 +219,10 @@ fn open_tiff(path: &Path) -> Result<(tiff::decoder::Decoder<BufReader<File>>, u6
     if len == 0 {
         return Err(FormatError::Empty { path: path.to_owned() });
     }
-    let dec = tiff::decoder::Decoder::new(BufReader::new(f)).map_err(|e| tiff_error(path, e))?;
+    let mut reader = BufReader::new(f);
+    tiff_stack::check_directory_counts(&mut reader, len, path)?;
+    reader.seek(SeekFrom::Start(0)).map_err(|e| FormatError::io(path, e))?;
+    let dec = tiff::decoder::Decoder::new(reader).map_err(|e| tiff_error(path, e))?;
     Ok((dec, len))
 }
 

@@ -66,6 +66,93 @@ fn color_name(c: ColorType, sample_format: u16) -> String {
     }
 }
 
+/// Bytes of one value of TIFF field type `t` (unknown types: 1).
+fn tiff_type_size(t: u16) -> u64 {
+    match t {
+        3 | 8 => 2,
+        4 | 9 | 11 | 13 => 4,
+        5 | 10 | 12 | 16 | 17 | 18 => 8,
+        _ => 1,
+    }
+}
+
+/// Walks the chain of image directories before the `tiff` crate does and refuses an
+/// entry whose value count needs more bytes than the file holds: the crate reserves
+/// memory for a tag's values from the count alone (up to its 256 MiB limit), so a
+/// corrupt count of a few bytes would otherwise cost that much memory. Anything this
+/// walk cannot read (a directory beyond the end, a cut entry) is left to the crate,
+/// which reports it.
+pub(crate) fn check_directory_counts<R: Read + Seek>(r: &mut R, file_len: u64, path: &Path) -> Result<()> {
+    use std::io::SeekFrom;
+    let mut head = [0u8; 16];
+    if r.seek(SeekFrom::Start(0)).is_err() || r.read_exact(&mut head[..8]).is_err() {
+        return Ok(());
+    }
+    let le = match &head[..2] {
+        b"II" => true,
+        b"MM" => false,
+        _ => return Ok(()),
+    };
+    let u16_at = |b: &[u8]| if le { u16::from_le_bytes([b[0], b[1]]) } else { u16::from_be_bytes([b[0], b[1]]) };
+    let u32_at = |b: &[u8]| {
+        let a = [b[0], b[1], b[2], b[3]];
+        (if le { u32::from_le_bytes(a) } else { u32::from_be_bytes(a) }) as u64
+    };
+    let u64_at = |b: &[u8]| {
+        let a = [b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]];
+        if le { u64::from_le_bytes(a) } else { u64::from_be_bytes(a) }
+    };
+    let big = match u16_at(&head[2..4]) {
+        42 => false,
+        43 => true,
+        _ => return Ok(()),
+    };
+    let mut next = if big {
+        if r.read_exact(&mut head[8..16]).is_err() {
+            return Ok(());
+        }
+        u64_at(&head[8..16])
+    } else {
+        u32_at(&head[4..8])
+    };
+    let (entry_len, count_len) = if big { (20u64, 8u64) } else { (12, 2) };
+    let mut seen = std::collections::HashSet::new();
+    let mut entry = [0u8; 20];
+    while next != 0 && next < file_len && seen.insert(next) {
+        let mut n = [0u8; 8];
+        if r.seek(SeekFrom::Start(next)).is_err() || r.read_exact(&mut n[..count_len as usize]).is_err() {
+            return Ok(());
+        }
+        let entries = if big { u64_at(&n) } else { u16_at(&n) as u64 };
+        let first = next + count_len;
+        for k in 0..entries {
+            let at = first + k * entry_len;
+            if at + entry_len > file_len || r.read_exact(&mut entry[..entry_len as usize]).is_err() {
+                return Ok(());
+            }
+            let (tag, typ) = (u16_at(&entry[0..2]), u16_at(&entry[2..4]));
+            let count = if big { u64_at(&entry[4..12]) } else { u32_at(&entry[4..8]) };
+            let bytes = count.saturating_mul(tiff_type_size(typ));
+            if bytes > file_len {
+                return Err(FormatError::Malformed {
+                    path: path.to_owned(),
+                    at: Position::Byte(at),
+                    detail: format!(
+                        "corrupt TIFF: tag {tag} declares {count} values ({bytes} bytes), more than the {file_len}-byte file holds"
+                    ),
+                });
+            }
+        }
+        let mut off = [0u8; 8];
+        let olen = if big { 8 } else { 4 };
+        if r.read_exact(&mut off[..olen]).is_err() {
+            return Ok(());
+        }
+        next = if big { u64_at(&off) } else { u32_at(&off) };
+    }
+    Ok(())
+}
+
 /// The current page's shape, checked to be 8- or 16-bit unsigned single-sample gray.
 pub(crate) fn page_shape<R: Read + Seek>(dec: &mut Decoder<R>, path: &Path) -> Result<PageShape> {
     let (w, h) = dec.dimensions().map_err(|e| tiff_error(path, e))?;

@@ -23,8 +23,8 @@
 //!   face — at a joint of two walls with different drafts the as-built walls cross the
 //!   nominal edge by `h·tan Δdraft` ≈ 0.8 µm. Planes: robust `fit_plane`. Cylinders and
 //!   cones: a robust least-squares cone started from the nominal surface
-//!   ([`wall::seeded_cone`]; the library's `fit_cone` searches the axis direction from
-//!   scratch, ~45 ms a face, too slow for the 0.5 s budget), falling back to `fit_cone` and
+//!   ([`wall::seeded_cone`], i.e. the library's `fit_cone_from`; the unseeded `fit_cone`
+//!   searches the axis direction from scratch, which the nominal makes unnecessary), falling back to `fit_cone` and
 //!   then `fit_cylinder` when it fails; then the fitted wall's normal at the radial
 //!   direction of the points' centroid. "Robust": points beyond 3.5 robust sigmas of the median residual are
 //!   dropped and the fit repeated. The normal is oriented like the nominal outward normal

@@ -17,7 +17,7 @@
 //! the gradient of the wall angle at the evaluation point, `σ²` the residual variance with
 //! `n − p` degrees of freedom. This is the Gauss-Newton covariance of the fit itself,
 //! evaluated for the one quantity reported.
-use mesometry_core::fit::{fit_cone, fit_cylinder, fit_plane};
+use mesometry_core::fit::{fit_cone, fit_cone_from, fit_cylinder, fit_plane, ConeStart};
 use mesometry_core::{CoreError, Point3, Vector3};
 use nalgebra::{SMatrix, SVector};
 
@@ -251,20 +251,8 @@ pub struct SeededConeFit {
     pub cone: ConeSeed,
     /// Signed orthogonal residuals (+ away from the axis), in input order.
     pub residuals: Vec<f64>,
-    /// Gauss-Newton iterations used.
+    /// Levenberg–Marquardt iterations used.
     pub iterations: usize,
-}
-
-fn cone_residual(s: &ConeSeed, p: &Point3) -> f64 {
-    let w = p - s.point;
-    let z = w.dot(&s.direction);
-    let rho = (w - s.direction * z).norm();
-    let (sn, cs) = s.half_angle.sin_cos();
-    (rho - s.radius) * cs - z * sn
-}
-
-fn cone_cost(s: &ConeSeed, points: &[Point3]) -> f64 {
-    points.iter().map(|p| cone_residual(s, p).powi(2)).sum()
 }
 
 /// Moves the axis point to the foot of the centroid, keeping the surface.
@@ -277,13 +265,14 @@ fn recentre(s: ConeSeed, centroid: &Point3) -> ConeSeed {
     }
 }
 
-/// Orthogonal-distance least-squares cone by Levenberg–Marquardt from a close start
-/// (the nominal surface of a measured face). The residual `(ρ − r)·cos ψ − z·sin ψ` is
-/// regular at ψ = 0, so nominally cylindrical walls need no special case. The library's
-/// [`fit_cone`] finds the same minimum without a start, by searching the axis direction
-/// (~45 ms per face); with the nominal surface as start a few iterations suffice.
-/// Errors when the points are too few, the iteration does not converge in 50 steps, or
-/// the cone degenerates (|ψ| ≥ 60°, radius < 0).
+/// Orthogonal-distance least-squares cone from a close start (the nominal surface of a
+/// measured face): [`mesometry_core::fit::fit_cone_from`] — Levenberg–Marquardt on the
+/// residual `(ρ − r)·cos ψ − z·sin ψ`, regular at ψ = 0, so nominally cylindrical walls
+/// need no special case — reported in the seed's orientation (the half angle is signed
+/// along `seed.direction`). The library's [`fit_cone`] finds the same minimum without a
+/// start, by searching the axis direction; with the nominal surface as start the search
+/// is not needed. Errors when the points are too few, the seed or the fitted cone is
+/// degenerate (|ψ| ≥ 60°, radius ≤ 0) or the iteration does not converge.
 ///
 /// # Example
 /// ```
@@ -309,126 +298,53 @@ pub fn seeded_cone(points: &[Point3], seed: &ConeSeed) -> Result<SeededConeFit, 
             points.len()
         )));
     }
-    let c = centroid(points);
     let valid = |s: &ConeSeed| {
         s.half_angle.abs() < 60f64.to_radians() && s.radius > 0.0 && s.radius.is_finite()
     };
     let dir = seed.direction.normalize();
-    let mut s = recentre(
+    let s = recentre(
         ConeSeed {
             direction: dir,
             ..*seed
         },
-        &c,
+        &centroid(points),
     );
     if !valid(&s) {
         return Err(CoreError::InvalidInput(
             "the seed cone is degenerate".into(),
         ));
     }
-    let mut cost = cone_cost(&s, points);
-    let mut lambda = 1e-6;
-    for it in 1..=50 {
-        let u = any_perpendicular(&s.direction);
-        let v = s.direction.cross(&u);
-        let (sn, cs) = s.half_angle.sin_cos();
-        let mut a = SMatrix::<f64, 6, 6>::zeros();
-        let mut g = SVector::<f64, 6>::zeros();
-        for p in points {
-            let w = p - s.point;
-            let (x, y, z) = (w.dot(&u), w.dot(&v), w.dot(&s.direction));
-            let rho = x.hypot(y);
-            let (cx, cy) = if rho > 0.0 {
-                (x / rho, y / rho)
-            } else {
-                (0.0, 0.0)
-            };
-            // Parameters: axis shift along u, v; axis tilt towards u, v; radius; half angle.
-            let row = SVector::<f64, 6>::from([
-                -cx * cs,
-                -cy * cs,
-                -cx * z * cs - x * sn,
-                -cy * z * cs - y * sn,
-                -cs,
-                -(rho - s.radius) * sn - z * cs,
-            ]);
-            let r = (rho - s.radius) * cs - z * sn;
-            a += row * row.transpose();
-            g += row * r;
-        }
-        let d = SVector::<f64, 6>::from_fn(|i, _| {
-            let x = a[(i, i)];
-            if x > 0.0 {
-                1.0 / x.sqrt()
-            } else {
-                0.0
-            }
-        });
-        let scaled = SMatrix::<f64, 6, 6>::from_fn(|i, j| a[(i, j)] * d[i] * d[j]);
-        let gs = SVector::<f64, 6>::from_fn(|i, _| g[i] * d[i]);
-        let mut accepted = false;
-        for _ in 0..12 {
-            let m = scaled + SMatrix::<f64, 6, 6>::identity() * lambda;
-            let Some(ch) = m.cholesky() else {
-                lambda *= 10.0;
-                continue;
-            };
-            let step = -ch.solve(&gs);
-            let delta = SVector::<f64, 6>::from_fn(|i, _| step[i] * d[i]);
-            let nd = (s.direction + u * delta[2] + v * delta[3]).normalize();
-            let trial = recentre(
-                ConeSeed {
-                    point: s.point + u * delta[0] + v * delta[1],
-                    direction: nd,
-                    radius: s.radius + delta[4],
-                    half_angle: s.half_angle + delta[5],
-                },
-                &c,
-            );
-            if !valid(&trial) {
-                lambda *= 10.0;
-                continue;
-            }
-            let tc = cone_cost(&trial, points);
-            if tc <= cost {
-                let small = delta
-                    .iter()
-                    .take(2)
-                    .chain(delta.iter().skip(4).take(1))
-                    .all(|x| x.abs() < 1e-9)
-                    && delta[2].abs() < 1e-11
-                    && delta[3].abs() < 1e-11
-                    && delta[5].abs() < 1e-11;
-                let converged = small || cost - tc <= 1e-14 * cost.max(1e-300);
-                s = trial;
-                cost = tc;
-                lambda = (lambda * 0.1).max(1e-12);
-                accepted = true;
-                if converged {
-                    let residuals = points.iter().map(|p| cone_residual(&s, p)).collect();
-                    return Ok(SeededConeFit {
-                        cone: s,
-                        residuals,
-                        iterations: it,
-                    });
-                }
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !accepted {
-            // No step lowers the cost: at the minimum to rounding.
-            let residuals = points.iter().map(|p| cone_residual(&s, p)).collect();
-            return Ok(SeededConeFit {
-                cone: s,
-                residuals,
-                iterations: it,
-            });
-        }
+    let f = fit_cone_from(
+        points,
+        &ConeStart {
+            point: s.point,
+            direction: s.direction,
+            radius_at_point: s.radius,
+            half_angle: s.half_angle,
+        },
+    )?;
+    // The library reports the direction of increasing radius; keep the seed's.
+    let (direction, half_angle) = if f.direction.dot(&dir) < 0.0 {
+        (-f.direction, -f.half_angle)
+    } else {
+        (f.direction, f.half_angle)
+    };
+    let cone = ConeSeed {
+        point: f.point,
+        direction,
+        radius: f.radius_at_point,
+        half_angle,
+    };
+    if !valid(&cone) {
+        return Err(CoreError::InvalidGeometry(
+            "the seeded cone fit ran to a degenerate cone".into(),
+        ));
     }
-    Err(CoreError::InvalidInput(
-        "seeded cone fit did not converge in 50 iterations".into(),
-    ))
+    Ok(SeededConeFit {
+        cone,
+        residuals: f.residuals,
+        iterations: f.iterations,
+    })
 }
 
 /// A surface of revolution fitted to a wall: axis point and direction, signed half angle

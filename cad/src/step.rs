@@ -1,0 +1,1168 @@
+//! STEP AP203 / AP214 import and export (ISO 10303-21 files) through truck-stepio.
+//!
+//! # Import ([`read_step`], [`parse_step`])
+//! The file is tokenised by ruststep and every `CLOSED_SHELL` / `OPEN_SHELL` is turned
+//! into labelled faces on **exact** mesometry surfaces:
+//!
+//! * `PLANE`, `CYLINDRICAL_SURFACE`, `CONICAL_SURFACE`, `SPHERICAL_SURFACE`,
+//!   `TOROIDAL_SURFACE` are read from the file's own entities (axis placement, radii,
+//!   semi-angle), so radii are the file's numbers times the length unit — no fitting.
+//! * `B_SPLINE_SURFACE_WITH_KNOTS` (rational or not) becomes a [`NurbsSurface`] with the
+//!   file's knots, control points and weights — unless its sampled points and normals
+//!   show it is a plane, cylinder or cone to 1e-9 of the part size (how truck writes
+//!   those: rational patches), in which case it becomes that primitive.
+//!   `SURFACE_OF_LINEAR_EXTRUSION` of a B-spline / NURBS curve becomes the exact NURBS
+//!   of degree (p, 1) `S(u, v) = C(u) + v·d` over the extent the face uses.
+//! * Anything else (`OFFSET_SURFACE`, `SURFACE_OF_REVOLUTION`, …) is
+//!   [`CadError::Unsupported`] naming the face and the entity (`entity #123
+//!   OFFSET_SURFACE`); an unparsable file is [`CadError::File`] with the path and the line.
+//!
+//! Trims: plane faces get their boundary loops in the plane's (u, v) — lines exact,
+//! circle arcs recognised as [`TrimCurve::Arc`], other curves polylines within 1e-3 µm;
+//! curved faces get the (u, v) polygon of their boundary (unwrapped across the seam,
+//! poles of a sphere handled), stored as a [`Trim::Rect`] when it is one.
+//!
+//! Known pitfalls of truck-stepio 0.3 handled here (see
+//! `cad/tests/data/step-opencascade/README.md`): every `SURFACE_CURVE` is switched to its
+//! 3-D curve before conversion (the parameter-space preference ignores edge vertices);
+//! the length unit (`SI_UNIT` with prefix, or `CONVERSION_BASED_UNIT` such as the inch) is
+//! read here and applied, coordinates become micrometres; faces or edges truck-stepio
+//! silently drops are detected by counting and turned into errors; the tessellation is
+//! truck-meshalgo's robust triangulation of the compressed shell (full-circle edges make
+//! the uncompressed `Shell::extract` fail). Every call into truck runs under
+//! `catch_unwind`: no input can panic through this module.
+//!
+//! # Export ([`write_step`], [`step_string`])
+//! [`crate::brep::model_to_truck`] builds the welded B-rep of planes, cylinders, cones
+//! and NURBS faces; whole spheres and tori (one face without edges) are added as faces
+//! bounded by a `VERTEX_LOOP` on `SPHERICAL_SURFACE` / `TOROIDAL_SURFACE`. The solid is
+//! written in millimetres (`SI_UNIT(.MILLI.,.METRE.)`, what truck-stepio declares) to a
+//! temporary file that is renamed over the target, so no half-written file is left.
+use crate::brep::{circle_arc, fit_cone, fit_cylinder, model_to_truck};
+use crate::error::CadError;
+use mesometry_core::mesh::ClosednessReport;
+use mesometry_core::{
+    Cone, Cylinder, Face, Feature, FeatureId, Model, NurbsSurface, Placement, Plane, Point3, Sphere, Surface,
+    SurfaceGeometry, Torus, TriMesh, Trim, TrimCurve, TrimLoop, Units, Vector3,
+};
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::f64::consts::{FRAC_PI_2, TAU};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::Path;
+use truck_meshalgo::prelude::RobustMeshableShape;
+use truck_modeling as tm;
+use truck_stepio::r#in::alias as sa;
+use truck_stepio::r#in::ruststep;
+use truck_stepio::r#in::{PreferredSurfaceCurveRepresentation, Table};
+use truck_topology::compress::{CompressedEdge, CompressedFace, CompressedShell, CompressedSolid};
+
+use ruststep::ast::{EntityInstance, Name, Parameter, Record};
+use tm::{BoundedCurve, Invertible, ParametricCurve, Transformed};
+
+/// Options of [`parse_step_with`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepReadOptions {
+    /// Chordal tolerance of the tessellation (µm).
+    pub chordal_tolerance: f64,
+}
+
+impl Default for StepReadOptions {
+    fn default() -> Self {
+        StepReadOptions { chordal_tolerance: 0.05 }
+    }
+}
+
+/// What [`read_step`] found in a file.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StepImportReport {
+    /// Faces per mesometry surface kind (`plane`, `cylinder`, `cone`, `sphere`, `torus`,
+    /// `nurbs`).
+    pub face_counts: BTreeMap<String, usize>,
+    /// Faces per STEP surface entity (`PLANE`, `CYLINDRICAL_SURFACE`, …).
+    pub step_surface_counts: BTreeMap<String, usize>,
+    /// The file's length unit.
+    pub unit: Units,
+    /// Micrometres per file length unit (1000 for mm, 25 400 for the inch).
+    pub unit_to_micrometres: f64,
+    /// Number of shells read.
+    pub shells: usize,
+    /// Faces truck-meshalgo could not tessellate (indices into `Model::faces`); their
+    /// triangles are missing from the mesh.
+    pub unmeshed_faces: Vec<usize>,
+    /// Whether the welded tessellation is closed and consistently oriented.
+    pub mesh_closed: bool,
+    /// Edge-use statistics of the welded tessellation.
+    pub closedness: ClosednessReport,
+    /// Faces whose outward side from the file's flags (`same_sense` × `ORIENTED_FACE`
+    /// orientation, or the recognised primitive's normal) disagreed with truck's oriented
+    /// tessellation and were flipped to agree with it (0 for a consistent file).
+    pub orientation_flips: usize,
+    /// Boundary curves of plane faces written as polylines (B-spline edges).
+    pub polyline_trim_curves: usize,
+}
+
+fn file_err(path: &Path, line: Option<usize>, message: impl Into<String>) -> CadError {
+    CadError::File { path: path.display().to_string(), line, message: message.into() }
+}
+
+/// Reads a STEP file (AP203 / AP214) into a [`Model`] in micrometres; see the module docs.
+///
+/// # Example
+/// ```
+/// use mesometry_cad::step::read_step;
+/// let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/step-opencascade");
+/// let (model, report) = read_step(&dir.join("sphere.step")).unwrap();
+/// assert_eq!(report.face_counts["sphere"], 1);
+/// assert_eq!(model.units, mesometry_core::Units::Millimetre);
+/// let mesometry_core::SurfaceGeometry::Sphere(s) = &model.faces[0].surface else { panic!() };
+/// assert!((s.radius - 793.75).abs() < 1e-6); // 0.79375 mm, in µm
+/// ```
+pub fn read_step(path: &Path) -> Result<(Model, StepImportReport), CadError> {
+    let bytes = std::fs::read(path).map_err(|e| file_err(path, None, format!("cannot read: {e}")))?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        let line = 1 + e.as_bytes()[..e.utf8_error().valid_up_to()].iter().filter(|&&b| b == b'\n').count();
+        file_err(path, Some(line), "not a text file (invalid UTF-8); STEP files are ISO 10303-21 text")
+    })?;
+    parse_step(&text, path)
+}
+
+/// [`read_step`] on text already in memory (`path` names the source in errors).
+pub fn parse_step(text: &str, path: &Path) -> Result<(Model, StepImportReport), CadError> {
+    parse_step_with(text, path, &StepReadOptions::default())
+}
+
+/// [`parse_step`] with options (chordal tolerance of the tessellation).
+pub fn parse_step_with(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, StepImportReport), CadError> {
+    if !(opts.chordal_tolerance.is_finite() && opts.chordal_tolerance > 1e-4) {
+        return Err(CadError::InvalidParameter(format!(
+            "chordal tolerance {} µm must exceed 1e-4 µm",
+            opts.chordal_tolerance
+        )));
+    }
+    match catch_unwind(AssertUnwindSafe(|| import(text, path, opts))) {
+        Ok(r) => r,
+        Err(p) => {
+            let why = p
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default();
+            Err(file_err(path, None, format!("the STEP geometry could not be converted (truck panicked: {why})")))
+        }
+    }
+}
+
+/// The parsed entities of the DATA section, by id.
+struct Ast<'a> {
+    records: HashMap<u64, Vec<&'a Record>>,
+}
+
+impl<'a> Ast<'a> {
+    fn name(&self, id: u64) -> String {
+        match self.records.get(&id) {
+            None => "(missing)".into(),
+            Some(r) => r.iter().map(|r| r.name.as_str()).collect::<Vec<_>>().join(" "),
+        }
+    }
+    /// The simple record `id` (or the record called `name` of a complex entity).
+    fn record(&self, id: u64, name: Option<&str>) -> Option<&'a Record> {
+        let rs = self.records.get(&id)?;
+        match name {
+            None if rs.len() == 1 => Some(rs[0]),
+            None => None,
+            Some(n) => rs.iter().copied().find(|r| r.name == n),
+        }
+    }
+    fn has(&self, id: u64, name: &str) -> bool {
+        self.records.get(&id).is_some_and(|rs| rs.iter().any(|r| r.name == name))
+    }
+}
+
+fn params(r: &Record) -> &[Parameter] {
+    match &r.parameter {
+        Parameter::List(l) => l,
+        p => std::slice::from_ref(p),
+    }
+}
+
+fn as_ref(p: &Parameter) -> Option<u64> {
+    match p {
+        Parameter::Ref(Name::Entity(i)) => Some(*i),
+        _ => None,
+    }
+}
+
+fn as_real(p: &Parameter) -> Option<f64> {
+    match p {
+        Parameter::Real(x) => Some(*x),
+        Parameter::Integer(i) => Some(*i as f64),
+        Parameter::Typed { parameter, .. } => as_real(parameter),
+        _ => None,
+    }
+}
+
+fn as_list(p: &Parameter) -> Option<&[Parameter]> {
+    match p {
+        Parameter::List(l) => Some(l),
+        _ => None,
+    }
+}
+
+fn as_bool(p: &Parameter) -> Option<bool> {
+    match p {
+        Parameter::Enumeration(e) if e == "T" => Some(true),
+        Parameter::Enumeration(e) if e == "F" => Some(false),
+        _ => None,
+    }
+}
+
+fn as_str(p: &Parameter) -> Option<&str> {
+    match p {
+        Parameter::String(s) => Some(s),
+        _ => None,
+    }
+}
+
+/// Length unit of the file in µm per unit, and the plane-angle unit in radians.
+fn units_of(ast: &Ast, path: &Path) -> Result<(f64, f64), CadError> {
+    fn resolve(ast: &Ast, id: u64, kind: &str, depth: usize) -> Option<f64> {
+        if depth > 8 {
+            return None;
+        }
+        if let Some(si) = ast.record(id, Some("SI_UNIT")) {
+            let p = params(si);
+            let prefix = match p.first() {
+                Some(Parameter::Enumeration(e)) => match e.as_str() {
+                    "MILLI" => 1e-3,
+                    "CENTI" => 1e-2,
+                    "DECI" => 1e-1,
+                    "MICRO" => 1e-6,
+                    "NANO" => 1e-9,
+                    "KILO" => 1e3,
+                    _ => return None,
+                },
+                _ => 1.0,
+            };
+            return match p.get(1) {
+                Some(Parameter::Enumeration(n)) if n == "METRE" && kind == "LENGTH" => Some(prefix * 1e6),
+                Some(Parameter::Enumeration(n)) if n == "RADIAN" && kind == "ANGLE" => Some(prefix),
+                _ => None,
+            };
+        }
+        if let Some(cb) = ast.record(id, Some("CONVERSION_BASED_UNIT")) {
+            let measure = as_ref(params(cb).get(1)?)?;
+            let m = ast.records.get(&measure)?.first()?;
+            let p = params(m);
+            let value = as_real(p.first()?)?;
+            let base = resolve(ast, as_ref(p.get(1)?)?, kind, depth + 1)?;
+            return Some(value * base);
+        }
+        None
+    }
+    let mut lengths = Vec::new();
+    let mut angles = Vec::new();
+    for (&id, rs) in &ast.records {
+        let Some(ctx) = rs.iter().find(|r| r.name == "GLOBAL_UNIT_ASSIGNED_CONTEXT") else { continue };
+        let ids: Vec<u64> = params(ctx).first().and_then(as_list).unwrap_or(&[]).iter().filter_map(as_ref).collect();
+        for u in ids {
+            if ast.has(u, "LENGTH_UNIT") {
+                let f = resolve(ast, u, "LENGTH", 0).ok_or_else(|| {
+                    CadError::Unsupported(format!(
+                        "{}: length unit entity #{u} ({}) of context #{id} is not an SI metre or a conversion of one",
+                        path.display(),
+                        ast.name(u)
+                    ))
+                })?;
+                lengths.push(f);
+            } else if ast.has(u, "PLANE_ANGLE_UNIT") {
+                if let Some(a) = resolve(ast, u, "ANGLE", 0) {
+                    angles.push(a);
+                }
+            }
+        }
+    }
+    let Some(&len) = lengths.first() else {
+        return Err(file_err(path, None, "no length unit: no GLOBAL_UNIT_ASSIGNED_CONTEXT with a LENGTH_UNIT"));
+    };
+    if lengths.iter().any(|&l| (l - len).abs() > 1e-12 * len) {
+        return Err(CadError::Unsupported(format!(
+            "{}: representation contexts with different length units ({lengths:?} µm)",
+            path.display()
+        )));
+    }
+    Ok((len, angles.first().copied().unwrap_or(1.0)))
+}
+
+fn units_enum(um: f64) -> Units {
+    let near = |x: f64| (um - x).abs() <= 1e-9 * x;
+    if near(1.0) {
+        Units::Micrometre
+    } else if near(1e6) {
+        Units::Metre
+    } else if near(25_400.0) {
+        Units::Inch
+    } else {
+        Units::Millimetre
+    }
+}
+
+/// One face of a shell as the file states it.
+struct StepFace {
+    id: u64,
+    name: String,
+    surface_id: u64,
+    /// `same_sense` of the face surface × orientation of an `ORIENTED_FACE`.
+    same_sense: bool,
+    orientation: bool,
+}
+
+fn shell_faces(ast: &Ast, shell_id: u64, path: &Path) -> Result<Vec<StepFace>, CadError> {
+    let bad = |why: String| CadError::Unsupported(format!("{}: shell #{shell_id}: {why}", path.display()));
+    let rec = ast.record(shell_id, None).ok_or_else(|| bad("not a simple entity".into()))?;
+    let list = params(rec).get(1).and_then(as_list).ok_or_else(|| bad("no face list".into()))?;
+    let mut out = Vec::new();
+    for p in list {
+        let fid = as_ref(p).ok_or_else(|| bad("a face is not a reference".into()))?;
+        let (mut face_id, mut orientation) = (fid, true);
+        if ast.has(fid, "ORIENTED_FACE") {
+            let r = ast.record(fid, Some("ORIENTED_FACE")).unwrap_or_else(|| unreachable!());
+            let pr = params(r);
+            face_id = pr.get(2).and_then(as_ref).ok_or_else(|| bad(format!("ORIENTED_FACE #{fid} without a face")))?;
+            orientation = pr.get(3).and_then(as_bool).unwrap_or(true);
+        }
+        let r = ast
+            .record(face_id, Some("ADVANCED_FACE"))
+            .or_else(|| ast.record(face_id, Some("FACE_SURFACE")))
+            .ok_or_else(|| bad(format!("unsupported face entity #{face_id} {}", ast.name(face_id))))?;
+        let pr = params(r);
+        let name = pr.first().and_then(as_str).unwrap_or("").to_string();
+        let surface_id = pr.get(2).and_then(as_ref).ok_or_else(|| bad(format!("face #{face_id} has no surface")))?;
+        let same_sense = pr.get(3).and_then(as_bool).unwrap_or(true);
+        out.push(StepFace { id: face_id, name, surface_id, same_sense, orientation });
+    }
+    Ok(out)
+}
+
+/// Axis-placement frame (origin, z, x) of an `AXIS2_PLACEMENT_3D`, in file units.
+fn placement3d(ast: &Ast, id: u64) -> Option<(Point3, Vector3, Vector3)> {
+    let r = ast.record(id, Some("AXIS2_PLACEMENT_3D"))?;
+    let p = params(r);
+    let loc = point(ast, as_ref(p.get(1)?)?)?;
+    let z = p.get(2).and_then(as_ref).and_then(|i| direction(ast, i)).unwrap_or(Vector3::z());
+    let x = p.get(3).and_then(as_ref).and_then(|i| direction(ast, i)).unwrap_or_else(|| {
+        // ISO 10303-42 default: a direction not parallel to z.
+        if z.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() }
+    });
+    Some((loc, z, x))
+}
+
+fn coords(ast: &Ast, id: u64, name: &str) -> Option<Vec<f64>> {
+    let r = ast.record(id, Some(name))?;
+    let l = as_list(params(r).get(1)?)?;
+    l.iter().map(as_real).collect()
+}
+
+fn point(ast: &Ast, id: u64) -> Option<Point3> {
+    let c = coords(ast, id, "CARTESIAN_POINT")?;
+    (c.len() == 3).then(|| Point3::new(c[0], c[1], c[2]))
+}
+
+fn direction(ast: &Ast, id: u64) -> Option<Vector3> {
+    let c = coords(ast, id, "DIRECTION")?;
+    (c.len() == 3).then(|| Vector3::new(c[0], c[1], c[2]))
+}
+
+/// The exact elementary surface of a face from the file's entity (µm), if elementary.
+fn elementary(ast: &Ast, sid: u64, um: f64, rad: f64) -> Option<Result<SurfaceGeometry, String>> {
+    let rs = ast.records.get(&sid)?;
+    if rs.len() != 1 {
+        return None;
+    }
+    let r = rs[0];
+    let kind = r.name.as_str();
+    if !matches!(kind, "PLANE" | "CYLINDRICAL_SURFACE" | "CONICAL_SURFACE" | "SPHERICAL_SURFACE" | "TOROIDAL_SURFACE") {
+        return None;
+    }
+    let p = params(r);
+    let go = || -> Result<SurfaceGeometry, String> {
+        let pos = p.get(1).and_then(as_ref).ok_or("no position")?;
+        let (o, z, x) = placement3d(ast, pos).ok_or_else(|| format!("bad AXIS2_PLACEMENT_3D #{pos}"))?;
+        let pl = Placement::try_new(Point3::from(o.coords * um), z, x).map_err(|e| e.to_string())?;
+        let real = |i: usize| p.get(i).and_then(as_real).ok_or_else(|| format!("parameter {i} is not a number"));
+        Ok(match kind {
+            "PLANE" => SurfaceGeometry::Plane(Plane::from_placement(pl)),
+            "CYLINDRICAL_SURFACE" => Cylinder::try_new(pl, real(2)? * um).map_err(|e| e.to_string())?.into(),
+            "CONICAL_SURFACE" => Cone::try_new(pl, real(2)? * um, real(3)? * rad).map_err(|e| e.to_string())?.into(),
+            "SPHERICAL_SURFACE" => Sphere::try_new(pl, real(2)? * um).map_err(|e| e.to_string())?.into(),
+            _ => Torus::try_new(pl, real(2)? * um, real(3)? * um).map_err(|e| e.to_string())?.into(),
+        })
+    };
+    Some(go())
+}
+
+fn np(p: tm::Point3) -> Point3 {
+    Point3::new(p.x, p.y, p.z)
+}
+
+/// A truck B-spline / NURBS / extrusion surface as a mesometry NURBS (µm), the extrusion
+/// over `v_range` (file units of the extrusion parameter).
+fn nurbs_of(s: &sa::Surface, um: f64, v_range: Option<(f64, f64)>) -> Result<NurbsSurface, String> {
+    let sc = |p: Point3| Point3::from(p.coords * um);
+    match s {
+        sa::Surface::BSplineSurface(b) => {
+            let cps = b.control_points();
+            let (cu, cv) = (cps.len(), cps[0].len());
+            let pts: Vec<Point3> = cps.iter().flatten().map(|p| sc(np(*p))).collect();
+            let (ku, kv) = b.knot_vecs();
+            NurbsSurface::try_new(b.udegree(), b.vdegree(), ku.to_vec(), kv.to_vec(), cu, cv, pts, None)
+                .map_err(|e| e.to_string())
+        }
+        sa::Surface::NurbsSurface(n) => {
+            let cps = n.control_points();
+            let (cu, cv) = (cps.len(), cps[0].len());
+            let pts: Vec<Point3> =
+                cps.iter().flatten().map(|h| sc(Point3::new(h.x / h.w, h.y / h.w, h.z / h.w))).collect();
+            let w: Vec<f64> = cps.iter().flatten().map(|h| h.w).collect();
+            let (ku, kv) = n.knot_vecs();
+            NurbsSurface::try_new(n.udegree(), n.vdegree(), ku.to_vec(), kv.to_vec(), cu, cv, pts, Some(w))
+                .map_err(|e| e.to_string())
+        }
+        sa::Surface::SweptCurve(sw) => match sw.as_ref() {
+            sa::SweptCurve::ExtrudedCurve(e) => {
+                let (v0, v1) = v_range.ok_or("extrusion without extent")?;
+                let d = e.extruding_vector();
+                let d = Vector3::new(d.x, d.y, d.z);
+                let (knots, cps, w): (Vec<f64>, Vec<Point3>, Option<Vec<f64>>) = match e.entity_curve() {
+                    sa::Curve3D::BSplineCurve(c) => {
+                        (c.knot_vec().to_vec(), c.control_points().iter().map(|p| np(*p)).collect(), None)
+                    }
+                    sa::Curve3D::NurbsCurve(c) => (
+                        c.knot_vec().to_vec(),
+                        c.control_points().iter().map(|h| Point3::new(h.x / h.w, h.y / h.w, h.z / h.w)).collect(),
+                        Some(c.control_points().iter().map(|h| h.w).collect()),
+                    ),
+                    sa::Curve3D::Line(l) => (vec![0.0, 0.0, 1.0, 1.0], vec![np(l.0), np(l.1)], None),
+                    _ => return Err("an extrusion of a curve that is not a line or a B-spline".into()),
+                };
+                let degree = knots.len() - cps.len() - 1;
+                let mut net = Vec::with_capacity(2 * cps.len());
+                for p in &cps {
+                    net.push(sc(p + d * v0));
+                    net.push(sc(p + d * v1));
+                }
+                let w = w.map(|w| w.iter().flat_map(|&x| [x, x]).collect());
+                NurbsSurface::try_new(degree, 1, knots, vec![v0, v0, v1, v1], cps.len(), 2, net, w).map_err(|e| e.to_string())
+            }
+            sa::SweptCurve::RevolutedCurve(_) => Err("SURFACE_OF_REVOLUTION is not supported".into()),
+        },
+        sa::Surface::ElementarySurface(_) => Err("elementary surface where a B-spline was expected".into()),
+    }
+}
+
+/// Points along a face's boundary loops (µm), each loop a list of edges of points.
+type Loops = Vec<Vec<(Vec<Point3>, Option<sa::Curve3D>)>>;
+
+fn boundary_loops(cs: &CompressedShell<tm::Point3, sa::Curve3D, sa::Surface>, f: usize, um: f64, n: usize) -> Loops {
+    let face = &cs.faces[f];
+    let mut loops = Vec::new();
+    for b in &face.boundaries {
+        let mut edges = Vec::new();
+        for ei in b {
+            let c = &cs.edges[ei.index].curve;
+            let (t0, t1) = c.range_tuple();
+            let mut pts: Vec<Point3> =
+                (0..=n).map(|k| Point3::from(np(c.subs(t0 + (t1 - t0) * k as f64 / n as f64)).coords * um)).collect();
+            let mut curve = c.clone();
+            if !ei.orientation {
+                pts.reverse();
+                curve.invert();
+            }
+            edges.push((pts, Some(curve)));
+        }
+        loops.push(edges);
+    }
+    loops
+}
+
+/// Plane trim from the boundary loops: lines, circle arcs, adaptive polylines.
+fn plane_trim(plane: &Plane, loops: &Loops, um: f64, polylines: &mut usize) -> Result<Trim, String> {
+    let pl = plane.placement;
+    let uv = |p: &Point3| {
+        let l = pl.to_local(p);
+        [l.x, l.y]
+    };
+    let mut out = Vec::new();
+    for lp in loops {
+        let mut curves: Vec<TrimCurve> = Vec::new();
+        for (pts, curve) in lp {
+            let (a, b) = (uv(&pts[0]), uv(&pts[pts.len() - 1]));
+            match curve {
+                Some(sa::Curve3D::Line(_)) => curves.push(TrimCurve::Line { from: a, to: b }),
+                Some(c) => {
+                    let (t0, t1) = c.range_tuple();
+                    let at = |t: f64| uv(&Point3::from(np(c.subs(t)).coords * um));
+                    let s64: Vec<[f64; 2]> = (0..=64).map(|k| at(t0 + (t1 - t0) * k as f64 / 64.0)).collect();
+                    if let Some(arc) = circle_arc(&s64) {
+                        curves.push(arc);
+                        continue;
+                    }
+                    // Polyline: double the segment count until every mid point of a
+                    // segment lies within 1e-3 µm of its chord.
+                    let mut n = 64;
+                    let samples = loop {
+                        let s: Vec<[f64; 2]> = (0..=n).map(|k| at(t0 + (t1 - t0) * k as f64 / n as f64)).collect();
+                        let dev = (0..n)
+                            .map(|k| {
+                                let m = at(t0 + (t1 - t0) * (k as f64 + 0.5) / n as f64);
+                                crate::tessellate::point_segment_distance(m, s[k], s[k + 1])
+                            })
+                            .fold(0.0, f64::max);
+                        if dev <= 1e-3 || n >= 8192 {
+                            break s;
+                        }
+                        n *= 2;
+                    };
+                    *polylines += 1;
+                    curves.extend(samples.windows(2).map(|w| TrimCurve::Line { from: w[0], to: w[1] }));
+                }
+                None => curves.push(TrimCurve::Line { from: a, to: b }),
+            }
+        }
+        // Snap each curve's start onto the previous curve's end (vertices agree only to the
+        // writer's confusion tolerance, 1e-7 mm for OpenCascade).
+        let n = curves.len();
+        for i in 0..n {
+            let e = curves[(i + n - 1) % n].end();
+            if let TrimCurve::Line { from, .. } = &mut curves[i] {
+                *from = e;
+            } else {
+                let s0 = curves[i].start();
+                if let TrimCurve::Line { to, .. } = &mut curves[(i + n - 1) % n] {
+                    *to = s0;
+                }
+            }
+        }
+        curves.retain(|c| !matches!(c, TrimCurve::Line { from, to } if from == to));
+        if curves.is_empty() {
+            continue;
+        }
+        out.push(TrimLoop::try_new(curves).map_err(|e| e.to_string())?);
+    }
+    if out.is_empty() {
+        return Err("plane face without boundary".into());
+    }
+    Ok(Trim::Loops { loops: out })
+}
+
+/// (u, v) polygon trim of a curved face from its boundary samples.
+fn curved_trim(s: &SurfaceGeometry, loops: &Loops) -> Result<Trim, String> {
+    let per_u = s.u_period();
+    let per_v = s.v_period();
+    let is_sphere = matches!(s, SurfaceGeometry::Sphere(_));
+    if loops.is_empty() {
+        return match s {
+            SurfaceGeometry::Sphere(_) => Ok(Trim::Rect { u: [0.0, TAU], v: [-FRAC_PI_2, FRAC_PI_2] }),
+            SurfaceGeometry::Torus(_) => Ok(Trim::Rect { u: [0.0, TAU], v: [0.0, TAU] }),
+            _ => Err("a face without boundary on a surface that is not closed".into()),
+        };
+    }
+    let unwrap = |prev: f64, x: f64, per: Option<f64>| match per {
+        Some(p) => prev + (x - prev + p / 2.0).rem_euclid(p) - p / 2.0,
+        None => x,
+    };
+    let mut polys: Vec<Vec<[f64; 2]>> = Vec::new();
+    let mut open_in_u = false;
+    for lp in loops {
+        let pts: Vec<Point3> = lp.iter().flat_map(|(p, _)| p[..p.len() - 1].iter().copied()).collect();
+        let mut raw: Vec<Option<[f64; 2]>> = Vec::new();
+        for p in &pts {
+            let pr = s.project(p);
+            let pole = is_sphere && pr.uv[1].abs() > FRAC_PI_2 - 1e-7;
+            raw.push(if pole { None } else { Some(pr.uv) });
+        }
+        let mut poly: Vec<[f64; 2]> = Vec::new();
+        let n = raw.len();
+        for k in 0..n {
+            match raw[k] {
+                Some(q) => {
+                    let q = match poly.last() {
+                        Some(l) => [unwrap(l[0], q[0], per_u), unwrap(l[1], q[1], per_v)],
+                        None => q,
+                    };
+                    poly.push(q);
+                }
+                None => {
+                    // A pole: the boundary runs along v = ±π/2 from the u of the edge
+                    // arriving to the u of the edge leaving.
+                    let vp = s.project(&pts[k]).uv[1].signum() * FRAC_PI_2;
+                    let prev = (1..n).map(|d| raw[(k + n - d) % n]).find_map(|x| x);
+                    let next = (1..n).map(|d| raw[(k + d) % n]).find_map(|x| x);
+                    let (Some(a), Some(b)) = (prev, next) else { return Err("a boundary made of poles only".into()) };
+                    let ua = match poly.last() {
+                        Some(l) => unwrap(l[0], a[0], per_u),
+                        None => a[0],
+                    };
+                    let ub = unwrap(ua, b[0], per_u);
+                    poly.push([ua, vp]);
+                    poly.push([ub, vp]);
+                }
+            }
+        }
+        if let (Some(p), Some(f)) = (per_u, poly.first()) {
+            let l = poly[poly.len() - 1];
+            if (unwrap(l[0], f[0], per_u) - f[0]).abs() > p / 2.0 {
+                open_in_u = true;
+            }
+        }
+        poly.dedup_by(|a, b| (a[0] - b[0]).abs() < 1e-12 && (a[1] - b[1]).abs() < 1e-12);
+        polys.push(poly);
+    }
+    let all = polys.iter().flatten();
+    let (mut u0, mut u1, mut v0, mut v1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for q in all {
+        (u0, u1, v0, v1) = (u0.min(q[0]), u1.max(q[0]), v0.min(q[1]), v1.max(q[1]));
+    }
+    if open_in_u {
+        // Loops going round the axis (no seam edge): the face is the band between them.
+        return Ok(Trim::Rect { u: [u0, u0 + per_u.unwrap_or(TAU)], v: [v0, v1] });
+    }
+    let eps = 1e-9 * (1.0 + u1.abs().max(u0.abs()) + v1.abs().max(v0.abs()));
+    let on_rect =
+        |q: &[f64; 2]| (q[0] - u0).abs() < eps || (q[0] - u1).abs() < eps || (q[1] - v0).abs() < eps || (q[1] - v1).abs() < eps;
+    let edges_axis_aligned = polys.iter().all(|p| {
+        (0..p.len()).all(|k| {
+            let (a, b) = (p[k], p[(k + 1) % p.len()]);
+            (a[0] - b[0]).abs() < eps || (a[1] - b[1]).abs() < eps
+        })
+    });
+    if polys.len() == 1 && polys[0].iter().all(on_rect) && edges_axis_aligned {
+        return Ok(Trim::Rect { u: [u0, u1], v: [v0, v1] });
+    }
+    // Hole loops into the outer loop's period.
+    let mut out = Vec::new();
+    for (i, mut p) in polys.into_iter().enumerate() {
+        if let (Some(per), true) = (per_u, i > 0) {
+            let mean = p.iter().map(|q| q[0]).sum::<f64>() / p.len() as f64;
+            let k = ((mean - u0) / per).floor();
+            for q in &mut p {
+                q[0] -= k * per;
+            }
+        }
+        // Drop collinear interior points (a circle edge maps to a straight uv line).
+        let m = p.len();
+        let keep: Vec<[f64; 2]> = (0..m)
+            .filter(|&k| {
+                let (a, b, c) = (p[(k + m - 1) % m], p[k], p[(k + 1) % m]);
+                let cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+                cross.abs() > 1e-12 * (1.0 + (c[0] - a[0]).hypot(c[1] - a[1])).powi(2)
+            })
+            .map(|k| p[k])
+            .collect();
+        out.push(TrimLoop::polygon(if keep.len() >= 3 { &keep } else { &p }).map_err(|e| e.to_string())?);
+    }
+    Ok(Trim::Loops { loops: out })
+}
+
+/// A NURBS that is really a plane, cylinder or cone (how truck writes them): the primitive.
+fn recognise(n: &NurbsSurface) -> Option<(SurfaceGeometry, bool)> {
+    const N: usize = 9;
+    let (du, dv) = n.domain();
+    let mut pts = Vec::with_capacity(N * N);
+    let mut nrm = Vec::with_capacity(N * N);
+    for a in 0..N {
+        for b in 0..N {
+            let u = du[0] + (du[1] - du[0]) * a as f64 / (N - 1) as f64;
+            let v = dv[0] + (dv[1] - dv[0]) * b as f64 / (N - 1) as f64;
+            let d = n.eval(u, v);
+            pts.push(d.point);
+            nrm.push(d.normal()?);
+        }
+    }
+    let tol = 1e-9 * n.size().max(1.0);
+    if nrm.iter().all(|q| (q - nrm[0]).norm() < 1e-9) && pts.iter().all(|p| (p - pts[0]).dot(&nrm[0]).abs() < tol) {
+        return Some((Plane::try_new(pts[0], nrm[0]).ok()?.into(), false));
+    }
+    if let Some((c, r)) = fit_cylinder(&pts, &nrm, tol) {
+        return Some((c.into(), r));
+    }
+    fit_cone(&pts, &nrm, N, tol).map(|(c, r)| (c.into(), r))
+}
+
+/// Multiplies every length of the geometry entities by `f` (the file unit → mm), so
+/// that truck works in millimetres whatever the file's unit: its fixed `TOLERANCE`
+/// (1e-6) and the tessellation tolerance then mean the same everywhere. Lengths are the
+/// coordinates of `CARTESIAN_POINT`s, the magnitude of `VECTOR`s and the radii / semi-axes
+/// of conics and elementary surfaces (not the cone's semi-angle).
+fn scale_lengths(entities: &mut [EntityInstance], f: f64) {
+    fn scale(p: &mut Parameter, f: f64) {
+        match p {
+            Parameter::Real(x) => *x *= f,
+            Parameter::Integer(i) => *p = Parameter::Real(*i as f64 * f),
+            Parameter::List(l) => l.iter_mut().for_each(|q| scale(q, f)),
+            Parameter::Typed { parameter, .. } => scale(parameter, f),
+            _ => {}
+        }
+    }
+    for e in entities {
+        let recs: Vec<&mut Record> = match e {
+            EntityInstance::Simple { record, .. } => vec![record],
+            EntityInstance::Complex { subsuper, .. } => subsuper.0.iter_mut().collect(),
+        };
+        for r in recs {
+            let idx: &[usize] = match r.name.as_str() {
+                "CARTESIAN_POINT" | "VECTOR" | "CIRCLE" | "CYLINDRICAL_SURFACE" | "CONICAL_SURFACE" | "SPHERICAL_SURFACE"
+                | "PARABOLA" => &[2],
+                "ELLIPSE" | "HYPERBOLA" | "TOROIDAL_SURFACE" => &[2, 3],
+                _ => continue,
+            };
+            let idx: &[usize] = if r.name == "CARTESIAN_POINT" { &[1] } else { idx };
+            if let Parameter::List(l) = &mut r.parameter {
+                for &i in idx {
+                    if let Some(q) = l.get_mut(i) {
+                        scale(q, f);
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, StepImportReport), CadError> {
+    let exchange = ruststep::parser::parse(text).map_err(|e| {
+        let msg = e.to_string();
+        // nom's rendered error names the line: "at line 12:" / "0: at line 12, in …".
+        let line = msg.split("line ").nth(1).and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok());
+        let first = msg.lines().nth(1).unwrap_or("syntax error").trim().to_string();
+        file_err(path, line, format!("not a valid ISO 10303-21 file: {first}"))
+    })?;
+    let data0 = exchange.data.first().ok_or_else(|| file_err(path, None, "no DATA section"))?;
+    let (um, rad) = {
+        let mut records: HashMap<u64, Vec<&Record>> = HashMap::new();
+        for e in &data0.entities {
+            match e {
+                EntityInstance::Simple { id, record } => records.insert(*id, vec![record]),
+                EntityInstance::Complex { id, subsuper } => records.insert(*id, subsuper.0.iter().collect()),
+            };
+        }
+        units_of(&Ast { records }, path)?
+    };
+    // From here on the data is in millimetres: 1000 µm each.
+    let mut data = data0.clone();
+    if (um - 1000.0).abs() > 1e-12 * um {
+        scale_lengths(&mut data.entities, um / 1000.0);
+    }
+    let data = &data;
+    let file_um = um;
+    let um = 1000.0;
+    let mut records: HashMap<u64, Vec<&Record>> = HashMap::new();
+    for e in &data.entities {
+        match e {
+            EntityInstance::Simple { id, record } => records.insert(*id, vec![record]),
+            EntityInstance::Complex { id, subsuper } => records.insert(*id, subsuper.0.iter().collect()),
+        };
+    }
+    let ast = Ast { records };
+    let mut table = Table::from_data_section(data);
+    for sc in table.surface_curve.values_mut() {
+        sc.master_representation = PreferredSurfaceCurveRepresentation::Curve3D;
+    }
+    let mut shell_ids: Vec<u64> = table.shell.keys().copied().collect();
+    shell_ids.sort_unstable();
+    if shell_ids.is_empty() {
+        return Err(file_err(path, None, "no CLOSED_SHELL or OPEN_SHELL: the file holds no B-rep solid"));
+    }
+    // truck-meshalgo's parameter division of spheres overshoots the requested tolerance
+    // by up to 2× (measured: 0.0999 µm asked 0.05): ask for half.
+    let tol_mm = 0.5 * opts.chordal_tolerance / 1000.0;
+    let mut faces: Vec<Face> = Vec::new();
+    let mut features: Vec<Feature> = Vec::new();
+    let mut mesh = TriMesh::default();
+    let mut report = StepImportReport { unit: units_enum(file_um), unit_to_micrometres: file_um, shells: shell_ids.len(), ..Default::default() };
+    let mut names = HashSet::new();
+    for sid in shell_ids {
+        let step_faces = shell_faces(&ast, sid, path)?;
+        // Surfaces first: unsupported entities are named before truck is asked.
+        for f in &step_faces {
+            let name = ast.name(f.surface_id);
+            let ok = matches!(
+                name.as_str(),
+                "PLANE" | "CYLINDRICAL_SURFACE" | "CONICAL_SURFACE" | "SPHERICAL_SURFACE" | "TOROIDAL_SURFACE"
+                    | "B_SPLINE_SURFACE_WITH_KNOTS" | "BEZIER_SURFACE" | "SURFACE_OF_LINEAR_EXTRUSION"
+            ) || (ast.has(f.surface_id, "B_SPLINE_SURFACE") && ast.has(f.surface_id, "RATIONAL_B_SPLINE_SURFACE"))
+                || ast.has(f.surface_id, "B_SPLINE_SURFACE_WITH_KNOTS");
+            if !ast.records.contains_key(&f.surface_id) {
+                return Err(file_err(
+                    path,
+                    None,
+                    format!("face #{} refers to surface entity #{}, which is not in the file", f.id, f.surface_id),
+                ));
+            }
+            let small = |r: f64| r <= 2.0 * opts.chordal_tolerance;
+            match elementary(&ast, f.surface_id, um, rad) {
+                Some(Err(why)) => {
+                    return Err(file_err(path, None, format!("face #{}: surface entity #{} {name}: {why}", f.id, f.surface_id)))
+                }
+                // truck-meshalgo cannot divide a surface whose radius is below its tolerance.
+                Some(Ok(SurfaceGeometry::Sphere(Sphere { radius: r, .. })))
+                | Some(Ok(SurfaceGeometry::Cylinder(Cylinder { radius: r, .. })))
+                | Some(Ok(SurfaceGeometry::Torus(Torus { minor_radius: r, .. })))
+                    if small(r) =>
+                {
+                    return Err(file_err(
+                        path,
+                        None,
+                        format!(
+                            "face #{}: surface entity #{} {name} has radius {r} µm, below twice the chordal tolerance {} µm",
+                            f.id, f.surface_id, opts.chordal_tolerance
+                        ),
+                    ))
+                }
+                _ => {}
+            }
+            if !ok {
+                return Err(CadError::Unsupported(format!(
+                    "{}: face #{} uses entity #{} {name}, which is not a supported surface (plane, cylinder, cone, \
+                     sphere, torus, B-spline, linear extrusion)",
+                    path.display(),
+                    f.id,
+                    f.surface_id
+                )));
+            }
+        }
+        let holder = &table.shell[&sid];
+        let cs = table
+            .to_compressed_shell(holder)
+            .map_err(|e| file_err(path, None, format!("shell #{sid}: {e}")))?;
+        if cs.faces.len() != step_faces.len() {
+            return Err(file_err(
+                path,
+                None,
+                format!(
+                    "shell #{sid}: {} of its {} faces could not be converted (a malformed or unsupported entity under a face)",
+                    step_faces.len() - cs.faces.len(),
+                    step_faces.len()
+                ),
+            ));
+        }
+        // Edges: every EDGE_CURVE under the faces must have become an edge.
+        let mut edge_ids = HashSet::new();
+        for f in &step_faces {
+            let fr = ast.record(f.id, Some("ADVANCED_FACE")).or_else(|| ast.record(f.id, Some("FACE_SURFACE")));
+            for b in fr.and_then(|r| params(r).get(1).and_then(as_list)).unwrap_or(&[]).iter().filter_map(as_ref) {
+                let Some(bound) = ast.records.get(&b).and_then(|r| r.first()) else { continue };
+                let Some(lp) = params(bound).get(1).and_then(as_ref) else { continue };
+                if !ast.has(lp, "EDGE_LOOP") {
+                    continue;
+                }
+                let l = ast.record(lp, Some("EDGE_LOOP")).unwrap_or_else(|| unreachable!());
+                for oe in params(l).get(1).and_then(as_list).unwrap_or(&[]).iter().filter_map(as_ref) {
+                    let ec = if ast.has(oe, "ORIENTED_EDGE") {
+                        ast.record(oe, Some("ORIENTED_EDGE")).and_then(|r| params(r).get(3).and_then(as_ref))
+                    } else {
+                        Some(oe)
+                    };
+                    if let Some(ec) = ec {
+                        edge_ids.insert(ec);
+                    }
+                }
+            }
+        }
+        if cs.edges.len() != edge_ids.len() {
+            let mut ids: Vec<u64> = edge_ids.iter().copied().collect();
+            ids.sort_unstable();
+            let bad = ids.iter().find(|&&e| {
+                let curve = ast.record(e, Some("EDGE_CURVE")).and_then(|r| params(r).get(3).and_then(as_ref));
+                !curve.is_some_and(|c| {
+                    matches!(
+                        ast.name(c).as_str(),
+                        "LINE" | "CIRCLE" | "ELLIPSE" | "B_SPLINE_CURVE_WITH_KNOTS" | "SURFACE_CURVE" | "SEAM_CURVE"
+                            | "POLYLINE" | "BEZIER_CURVE"
+                    ) || ast.has(c, "B_SPLINE_CURVE")
+                })
+            });
+            let what = match bad {
+                Some(&e) => {
+                    let c = ast.record(e, Some("EDGE_CURVE")).and_then(|r| params(r).get(3).and_then(as_ref));
+                    match c {
+                        Some(c) => format!("edge #{e} uses entity #{c} {}", ast.name(c)),
+                        None => format!("edge #{e} ({}) has no curve", ast.name(e)),
+                    }
+                }
+                None => "an edge's curve or vertices are malformed".into(),
+            };
+            return Err(CadError::Unsupported(format!(
+                "{}: shell #{sid}: {} of {} edges could not be converted: {what}",
+                path.display(),
+                edge_ids.len() - cs.edges.len(),
+                edge_ids.len().max(cs.edges.len())
+            )));
+        }
+        // From here on truck coordinates are mm: 1000 µm each.
+        let k_um = 1000.0;
+        let meshed = cs.robust_triangulation(tol_mm);
+        let base_face = faces.len();
+        for (k, sf) in step_faces.iter().enumerate() {
+            let fi = base_face + k;
+            let ctx = |why: String| {
+                CadError::Unsupported(format!("{}: face #{} (entity #{} {}): {why}", path.display(), sf.id, sf.surface_id, ast.name(sf.surface_id)))
+            };
+            let loops = boundary_loops(&cs, k, k_um, 16);
+            let (surface, flag_rev) = match elementary(&ast, sf.surface_id, um, rad) {
+                Some(r) => (r.map_err(&ctx)?, sf.same_sense != sf.orientation),
+                None => {
+                    let mut s = cs.faces[k].surface.clone();
+                    if !sf.same_sense {
+                        s.invert(); // undo truck-stepio's inversion: the file's parametrisation
+                    }
+                    let v_range = match &s {
+                        sa::Surface::SweptCurve(sw) => match sw.as_ref() {
+                            sa::SweptCurve::ExtrudedCurve(e) => {
+                                let d = e.extruding_vector();
+                                let d = Vector3::new(d.x, d.y, d.z);
+                                let c = e.entity_curve();
+                                let mut vr = (f64::INFINITY, f64::NEG_INFINITY);
+                                for p in loops.iter().flatten().flat_map(|(p, _)| p) {
+                                    // v = ((p − C(u))·d)/|d|² with u the curve's nearest parameter
+                                    // to p − v·d; for a point on the surface p − C(u) ∥ d, so the
+                                    // foot point of p on C seen along d: iterate twice.
+                                    let q = tm::Point3::new(p.x / k_um, p.y / k_um, p.z / k_um);
+                                    let mut v = 0.0;
+                                    for _ in 0..3 {
+                                        let target = q - tm::Vector3::new(d.x, d.y, d.z) * v;
+                                        let u = tm::SearchNearestParameter::<tm::D1>::search_nearest_parameter(c, target, None, 100)
+                                            .ok_or_else(|| ctx("extrusion parameter search failed".into()))?;
+                                        let cu = np(c.subs(u));
+                                        v = (np(q) - cu).dot(&d) / d.norm_squared();
+                                    }
+                                    vr = (vr.0.min(v), vr.1.max(v));
+                                }
+                                Some(vr)
+                            }
+                            _ => None,
+                        },
+                        _ => None,
+                    };
+                    // truck's surfaces are in mm here.
+                    let n = nurbs_of(&s, k_um, v_range).map_err(&ctx)?;
+                    match recognise(&n) {
+                        Some((prim, r)) => (prim, r != (sf.same_sense != sf.orientation)),
+                        None => (SurfaceGeometry::Nurbs(n), sf.same_sense != sf.orientation),
+                    }
+                }
+            };
+            let trim = match &surface {
+                SurfaceGeometry::Plane(p) => plane_trim(p, &loops, k_um, &mut report.polyline_trim_curves).map_err(&ctx)?,
+                s => curved_trim(s, &loops).map_err(&ctx)?,
+            };
+            *report.step_surface_counts.entry(ast.name(sf.surface_id)).or_insert(0) += 1;
+            let mut fname = if sf.name.trim().is_empty() { format!("face {fi}") } else { sf.name.clone() };
+            if !names.insert(fname.clone()) {
+                fname = format!("{fname} (face {fi})");
+                names.insert(fname.clone());
+            }
+            features.push(Feature::new(fname, None));
+            let mut face = Face::new(surface, flag_rev, trim, Some(FeatureId(fi as u32)));
+            // Triangles of this face (truck orients them outward already).
+            match &meshed.faces[k].surface {
+                Some(poly) => {
+                    let b = mesh.vertices.len() as u32;
+                    mesh.vertices.extend(poly.positions().iter().map(|p| Point3::new(p.x * k_um, p.y * k_um, p.z * k_um)));
+                    let t0 = mesh.triangles.len();
+                    for t in poly.faces().triangle_iter() {
+                        mesh.triangles.push([b + t[0].pos as u32, b + t[1].pos as u32, b + t[2].pos as u32]);
+                        mesh.face_ids.push(fi as u32);
+                    }
+                    // Orientation check against the mesh: area-weighted agreement of the
+                    // triangle normals with the face's outward normal.
+                    let mut agree = 0.0;
+                    for t in t0..mesh.triangles.len() {
+                        let [a, bb, c] = mesh.triangle(t);
+                        let nrm = (bb - a).cross(&(c - a));
+                        let centroid = Point3::from((a.coords + bb.coords + c.coords) / 3.0);
+                        agree += nrm.dot(&face.project(&centroid).normal);
+                    }
+                    if agree < 0.0 {
+                        face.reversed = !face.reversed;
+                        report.orientation_flips += 1;
+                    }
+                    if mesh.triangles.len() == t0 {
+                        report.unmeshed_faces.push(fi);
+                    }
+                }
+                None => report.unmeshed_faces.push(fi),
+            }
+            faces.push(face);
+        }
+    }
+    let size = mesh.bounds().map(|(a, b)| (b - a).norm()).unwrap_or(1.0).max(1.0);
+    // Faces share their edges' polylines, but the robust triangulation re-projects the
+    // boundary points onto each face's surface: the two copies of a shared point agree to
+    // ~1e-9 of the part size (measured: welding at 1e-9 leaves the filleted box open, at
+    // 1e-8 it closes). Weld at 1e-7 of the size — 0.1 nm on a 1 mm part, far below any
+    // triangle edge and the chordal tolerance.
+    mesh.weld(1e-7 * size);
+    report.closedness = mesh.check_closed();
+    report.mesh_closed = report.closedness.is_closed_and_oriented();
+    let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "step".into());
+    let model = Model {
+        name,
+        units: report.unit,
+        faces,
+        features,
+        mesh,
+        chordal_tolerance: opts.chordal_tolerance,
+        analyses: Vec::new(),
+    };
+    model.validate()?;
+    report.face_counts = model.face_kind_counts();
+    Ok((model, report))
+}
+
+// ---------------------------------------------------------------------------------------
+// Export
+
+fn tpt(p: Point3) -> tm::Point3 {
+    tm::Point3::new(p.x, p.y, p.z)
+}
+
+fn tvec(v: Vector3) -> tm::Vector3 {
+    tm::Vector3::new(v.x, v.y, v.z)
+}
+
+/// The model as one closed truck-stepio shell in millimetres.
+fn step_shell(model: &Model) -> Result<CompressedShell<tm::Point3, sa::Curve3D, sa::Surface>, CadError> {
+    let mm = 1e-3;
+    // Whole spheres and tori have no edges: they go in as faces bounded by a vertex loop.
+    let closed = |f: &Face| match (&f.surface, &f.trim) {
+        (SurfaceGeometry::Sphere(_), Trim::Rect { u, v }) => u[1] - u[0] >= TAU * (1.0 - 1e-12) && v[0] <= -FRAC_PI_2 + 1e-12 && v[1] >= FRAC_PI_2 - 1e-12,
+        (SurfaceGeometry::Torus(_), Trim::Rect { u, v }) => u[1] - u[0] >= TAU * (1.0 - 1e-12) && v[1] - v[0] >= TAU * (1.0 - 1e-12),
+        _ => false,
+    };
+    let rest: Vec<usize> = (0..model.faces.len()).filter(|&i| !closed(&model.faces[i])).collect();
+    let mut cs: CompressedShell<tm::Point3, sa::Curve3D, sa::Surface> =
+        CompressedShell { vertices: Vec::new(), edges: Vec::new(), faces: Vec::new() };
+    if !rest.is_empty() {
+        let sub = Model { faces: rest.iter().map(|&i| model.faces[i].clone()).collect(), ..model.clone() };
+        let mut sub = sub;
+        sub.features.clear();
+        for f in &mut sub.faces {
+            f.feature = None;
+        }
+        let shell = model_to_truck(&sub)?;
+        let shell = tm::builder::transformed(&shell, tm::Matrix4::from_scale(mm));
+        let c = shell.compress();
+        cs.vertices = c.vertices;
+        for e in c.edges {
+            let curve = match e.curve {
+                tm::Curve::Line(l) => sa::Curve3D::Line(l),
+                tm::Curve::BSplineCurve(b) => sa::Curve3D::BSplineCurve(b),
+                tm::Curve::NurbsCurve(n) => sa::Curve3D::NurbsCurve(n),
+                tm::Curve::IntersectionCurve(_) => return Err(CadError::Unsupported("an intersection-curve edge".into())),
+            };
+            cs.edges.push(CompressedEdge { vertices: e.vertices, curve });
+        }
+        for f in c.faces {
+            let surface = match f.surface {
+                tm::Surface::Plane(p) => sa::Surface::ElementarySurface(Box::new(sa::ElementarySurface::Plane(p))),
+                tm::Surface::BSplineSurface(b) => sa::Surface::BSplineSurface(Box::new(b)),
+                tm::Surface::NurbsSurface(n) => sa::Surface::NurbsSurface(Box::new(n)),
+                tm::Surface::RevolutedCurve(_) => return Err(CadError::Unsupported("a revolved truck surface".into())),
+            };
+            cs.faces.push(CompressedFace { boundaries: f.boundaries, orientation: f.orientation, surface });
+        }
+    }
+    for f in model.faces.iter().filter(|f| closed(f)) {
+        let surface = match &f.surface {
+            SurfaceGeometry::Sphere(s) => {
+                let pl = s.placement;
+                let m = frame(&pl, mm);
+                let sphere = sa::Sphere(tm::Sphere::new(tm::Point3::new(0.0, 0.0, 0.0), s.radius * mm));
+                sa::ElementarySurface::Sphere(tm::Processor::new(sphere).transformed(m))
+            }
+            SurfaceGeometry::Torus(t) => {
+                let m = frame(&t.placement, mm);
+                let torus = tm::Torus::new(tm::Point3::new(0.0, 0.0, 0.0), t.major_radius * mm, t.minor_radius * mm);
+                sa::ElementarySurface::ToroidalSurface(tm::Processor::new(torus).transformed(m))
+            }
+            _ => unreachable!("only closed spheres and tori"),
+        };
+        cs.faces.push(CompressedFace {
+            boundaries: Vec::new(),
+            orientation: !f.reversed,
+            surface: sa::Surface::ElementarySurface(Box::new(surface)),
+        });
+    }
+    Ok(cs)
+}
+
+/// Rigid frame of a placement, origin scaled to mm.
+fn frame(pl: &Placement, mm: f64) -> tm::Matrix4 {
+    let (x, y, z) = (tvec(pl.ref_direction), tvec(pl.y_direction()), tvec(pl.axis));
+    let o = tpt(Point3::from(pl.origin.coords * mm));
+    tm::Matrix4::from_cols(x.extend(0.0), y.extend(0.0), z.extend(0.0), tm::Vector4::new(o.x, o.y, o.z, 1.0))
+}
+
+/// The model as ISO 10303-21 text (AP214 `MANIFOLD_SOLID_BREP`, millimetres).
+///
+/// Planes, cylinders and cones must share their edges exactly (see
+/// [`crate::brep::model_to_truck`]); a whole sphere or torus is one face bounded by a
+/// vertex loop. Cylinders and cones are written as the exact rational B-spline patches
+/// truck builds (truck-stepio has no writer for `CYLINDRICAL_SURFACE`); [`read_step`]
+/// recognises them again.
+pub fn step_string(model: &Model) -> Result<String, CadError> {
+    let cs = catch_unwind(AssertUnwindSafe(|| step_shell(model)))
+        .map_err(|_| CadError::Unsupported("truck panicked building the B-rep of the model".into()))??;
+    let solid = CompressedSolid { boundaries: vec![cs] };
+    let text = catch_unwind(AssertUnwindSafe(|| {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let d = truck_stepio::out::CompleteStepDisplay::new(
+            truck_stepio::out::StepModel::from(&solid),
+            truck_stepio::out::StepHeaderDescriptor {
+                file_name: format!("{}.step", model.name),
+                organization_system: "mesometry".to_owned(),
+                ..Default::default()
+            },
+        );
+        write!(s, "{d}").map(|_| s)
+    }))
+    .map_err(|_| CadError::Unsupported("truck-stepio panicked writing the model".into()))?
+    .map_err(|_| CadError::Unsupported("truck-stepio could not write a surface of the model".into()))?;
+    Ok(text)
+}
+
+/// Writes `model` as a STEP file (see [`step_string`]) atomically: to a temporary file
+/// in the same directory, then renamed over `path`.
+///
+/// # Example
+/// ```
+/// use mesometry_cad::step::{read_step, write_step};
+/// use mesometry_cad::{calibration_ball, BallParams};
+/// let ball = calibration_ball(&BallParams::default()).unwrap();
+/// let dir = tempfile::tempdir().unwrap();
+/// let path = dir.path().join("ball.step");
+/// write_step(&ball, &path).unwrap();
+/// let (back, report) = read_step(&path).unwrap();
+/// assert_eq!(report.face_counts["sphere"], 1);
+/// let mesometry_core::SurfaceGeometry::Sphere(s) = &back.faces[0].surface else { panic!() };
+/// assert!((s.radius - 793.75).abs() < 1e-9);
+/// ```
+pub fn write_step(model: &Model, path: &Path) -> Result<(), CadError> {
+    let text = step_string(model)?;
+    let io = |e: std::io::Error| file_err(path, None, format!("cannot write: {e}"));
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let stem = path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "model.step".into());
+    let tmp = dir.join(format!(".{stem}.{}.tmp", std::process::id()));
+    let result = (|| {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(text.as_bytes())?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(e));
+    }
+    Ok(())
+}
