@@ -37,7 +37,7 @@ use std::collections::HashMap;
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use truck_meshalgo::prelude::{MeshableShape, PolygonMesh};
 use truck_modeling as tm;
-use truck_modeling::{builder, BoundedCurve, Invertible, ParametricCurve, ParametricSurface, ParametricSurface3D};
+use truck_modeling::{builder, BoundedCurve, Cut, Invertible, ParametricCurve, ParametricSurface, ParametricSurface3D};
 
 fn tp(p: [f64; 2], z: f64) -> tm::Point3 {
     tm::Point3::new(p[0], p[1], z)
@@ -578,7 +578,12 @@ pub(crate) fn circle_arc(s: &[[f64; 2]]) -> Option<TrimCurve> {
 ///   on planes, and any other trim line the straight chord between its exact end points
 ///   (the polyline joints of a drafted wall; the neighbouring plane has the same chord).
 /// * **NURBS** faces over their whole domain ([`Trim::Rect`] equal to the domain): the
-///   same truck NURBS surface, bounded by its four iso-parameter boundary curves.
+///   same truck NURBS surface, bounded by its four iso-parameter boundary curves. A face
+///   closed in a parameter direction (first and last control rows coincide, e.g. the
+///   swept circle of [`crate::helical_spring`]) becomes two exact patches cut at the mid
+///   parameter of that direction (so the shell has more faces than the model); their
+///   boundary curves along that direction are cut at their C⁰ knots (a 9-point circle's
+///   quarter points) to weld with the quarter arcs of a planar cap.
 ///
 /// Vertices are welded within 1e-7 of the model size, edges by their two vertices and
 /// their mid point, so the shell is closed where the model's faces share their edges
@@ -693,38 +698,12 @@ pub fn model_to_truck(model: &Model) -> Result<tm::Shell, CadError> {
                     Trim::Rect { u, v } if u == du && v == dv => {}
                     _ => return Err(unsupported("a NURBS face trimmed inside its domain")),
                 }
-                let (cu, cv) = (n.count_u, n.count_v);
-                let h = |i: usize, j: usize| {
-                    let p = n.control_points[i * cv + j];
-                    let wt = n.weights.as_ref().map_or(1.0, |w| w[i * cv + j]);
-                    tm::Vector4::new(p.x * wt, p.y * wt, p.z * wt, wt)
-                };
-                let net: Vec<Vec<tm::Vector4>> = (0..cu).map(|i| (0..cv).map(|j| h(i, j)).collect()).collect();
-                let surface = tm::BSplineSurface::try_new(
-                    (tm::KnotVec::from(n.knots_u.clone()), tm::KnotVec::from(n.knots_v.clone())),
-                    net,
-                )
-                .map_err(|e| unsupported(&format!("truck NURBS: {e}")))?;
-                // Clamped knots: each boundary iso-curve is a row or column of the net.
-                let curve = |knots: &[f64], cps: Vec<tm::Vector4>| -> Result<tm::NurbsCurve<tm::Vector4>, String> {
-                    Ok(tm::NurbsCurve::new(
-                        tm::BSplineCurve::try_new(tm::KnotVec::from(knots.to_vec()), cps).map_err(|e| e.to_string())?,
-                    ))
-                };
-                let (ku, kv) = (&n.knots_u, &n.knots_v);
-                let sides = [
-                    curve(ku, (0..cu).map(|i| h(i, 0)).collect()),
-                    curve(kv, (0..cv).map(|j| h(cu - 1, j)).collect()),
-                    curve(ku, (0..cu).rev().map(|i| h(i, cv - 1)).collect()).map(|c| reverse_knots(c, ku)),
-                    curve(kv, (0..cv).rev().map(|j| h(0, j)).collect()).map(|c| reverse_knots(c, kv)),
-                ];
-                let mut pieces = Vec::new();
-                for c in sides {
-                    pieces.push(Piece::Nurbs(c.map_err(|e| unsupported(&e))?));
+                let mut patches = nurbs_faces(n, &mut w).map_err(|e| unsupported(&e))?;
+                let Some(last) = patches.pop() else { return Err(unsupported("no truck face")) };
+                for face in patches {
+                    shell.push(if f.reversed { face.inverse() } else { face });
                 }
-                let wire = w.wire(&pieces).map_err(|e| unsupported(&e))?;
-                tm::Face::try_new(vec![wire], tm::Surface::NurbsSurface(tm::NurbsSurface::new(surface)))
-                    .map_err(|e| unsupported(&format!("truck face: {e}")))?
+                last
             }
             SurfaceGeometry::Sphere(_) | SurfaceGeometry::Torus(_) => {
                 return Err(unsupported(
@@ -735,6 +714,115 @@ pub fn model_to_truck(model: &Model) -> Result<tm::Shell, CadError> {
         shell.push(if f.reversed { face.inverse() } else { face });
     }
     Ok(shell)
+}
+
+/// The truck faces of a NURBS face over its whole domain, bounded by its iso-parameter
+/// boundary curves. A face closed in a parameter direction (first and last rows of
+/// control points coincide within the weld tolerance, like a swept circle) would use its
+/// seam twice in one boundary loop, which truck rejects; it is cut at the mid parameter
+/// of that direction into two exact patches (knot insertion to full multiplicity, no
+/// geometry change), which share the seam and the cut line as welded edges. The boundary
+/// curves running along a closed direction are further cut at their C⁰ joints (interior
+/// knots of multiplicity ≥ degree: the quarter points of a 9-point circle), so they weld to
+/// the circle arcs of a planar cap, which are cut the same way (at most π/2, see
+/// [`arc_pieces`]). A face closed in no direction is one face with four boundary curves.
+fn nurbs_faces(n: &NurbsSurface, w: &mut Welder) -> Result<Vec<tm::Face>, String> {
+    let (cu, cv) = (n.count_u, n.count_v);
+    let h = |i: usize, j: usize| {
+        let p = n.control_points[i * cv + j];
+        let wt = n.weights.as_ref().map_or(1.0, |w| w[i * cv + j]);
+        tm::Vector4::new(p.x * wt, p.y * wt, p.z * wt, wt)
+    };
+    let net: Vec<Vec<tm::Vector4>> = (0..cu).map(|i| (0..cv).map(|j| h(i, j)).collect()).collect();
+    let surface = tm::BSplineSurface::try_new(
+        (tm::KnotVec::from(n.knots_u.clone()), tm::KnotVec::from(n.knots_v.clone())),
+        net,
+    )
+    .map_err(|e| format!("truck NURBS: {e}"))?;
+    let cp = |i: usize, j: usize| n.control_points[i * cv + j];
+    let closed_u = (0..cv).all(|j| (cp(0, j) - cp(cu - 1, j)).norm() <= w.tol);
+    let closed_v = (0..cu).all(|i| (cp(i, 0) - cp(i, cv - 1)).norm() <= w.tol);
+    let (du, dv) = n.domain();
+    let mut patches = vec![surface];
+    if closed_u {
+        patches = patches
+            .into_iter()
+            .flat_map(|mut s| {
+                let t = s.ucut(0.5 * (du[0] + du[1]));
+                [s, t]
+            })
+            .collect();
+    }
+    if closed_v {
+        patches = patches
+            .into_iter()
+            .flat_map(|mut s| {
+                let t = s.vcut(0.5 * (dv[0] + dv[1]));
+                [s, t]
+            })
+            .collect();
+    }
+    let mut faces = Vec::with_capacity(patches.len());
+    for s in patches {
+        // Clamped knots (the cuts leave full multiplicity at the new ends): each boundary
+        // iso-curve is a row or column of the net.
+        let (ku, kv) = (s.uknot_vec().clone(), s.vknot_vec().clone());
+        let net = s.control_points();
+        let (nu, nv) = (net.len(), net[0].len());
+        let curve = |knots: &tm::KnotVec, cps: Vec<tm::Vector4>| -> Result<tm::NurbsCurve<tm::Vector4>, String> {
+            Ok(tm::NurbsCurve::new(tm::BSplineCurve::try_new(knots.clone(), cps).map_err(|e| e.to_string())?))
+        };
+        let along_u = |j: usize| curve(&ku, (0..nu).map(|i| net[i][j]).collect());
+        let along_v = |i: usize| curve(&kv, (0..nv).map(|j| net[i][j]).collect());
+        // Counter-clockwise in (u, v): v = v0 forward, u = u1 forward, v = v1 and u = u0 back.
+        let sides = [
+            (along_u(0)?, closed_u, false),
+            (along_v(nu - 1)?, closed_v, false),
+            (along_u(nv - 1)?, closed_u, true),
+            (along_v(0)?, closed_v, true),
+        ];
+        let mut pieces = Vec::new();
+        for (c, cut, back) in sides {
+            let mut segs = if cut { cut_at_joints(c) } else { vec![c] };
+            if back {
+                segs.reverse();
+                segs = segs
+                    .into_iter()
+                    .map(|c| {
+                        let k = c.knot_vec().to_vec();
+                        let cps: Vec<tm::Vector4> = c.control_points().iter().rev().copied().collect();
+                        reverse_knots(tm::NurbsCurve::new(tm::BSplineCurve::new(c.knot_vec().clone(), cps)), &k)
+                    })
+                    .collect();
+            }
+            pieces.extend(segs.into_iter().map(Piece::Nurbs));
+        }
+        let wire = w.wire(&pieces)?;
+        faces.push(
+            tm::Face::try_new(vec![wire], tm::Surface::NurbsSurface(tm::NurbsSurface::new(s)))
+                .map_err(|e| format!("truck face: {e}"))?,
+        );
+    }
+    Ok(faces)
+}
+
+/// A clamped NURBS curve cut at its interior knots of multiplicity ≥ degree (where it
+/// passes through a control point and is only C⁰), in order; exact (knot insertion).
+fn cut_at_joints(c: tm::NurbsCurve<tm::Vector4>) -> Vec<tm::NurbsCurve<tm::Vector4>> {
+    let degree = c.knot_vec().len() - c.control_points().len() - 1;
+    let (knots, mult) = c.knot_vec().to_single_multi();
+    let mut rest = c;
+    let mut out = Vec::new();
+    let inner = knots.len().saturating_sub(1);
+    for (t, m) in knots.iter().zip(&mult).take(inner).skip(1) {
+        if *m >= degree {
+            let tail = rest.cut(*t);
+            out.push(rest);
+            rest = tail;
+        }
+    }
+    out.push(rest);
+    out
 }
 
 fn tpt(p: Point3) -> tm::Point3 {

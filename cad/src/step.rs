@@ -727,6 +727,71 @@ fn scale_lengths(entities: &mut [EntityInstance], f: f64) {
     }
 }
 
+/// Largest length (mm) a coordinate or radius may have: 10 m, far beyond any part
+/// mesometry measures, far below what makes the tessellation run for ever.
+const MAX_LENGTH_MM: f64 = 1.0e4;
+/// Largest integer (a degree, a knot multiplicity) a B-spline record may hold.
+const MAX_SPLINE_INTEGER: i64 = 10_000;
+
+/// Refuses numbers no real part has, before truck sees them: the fuzz harness found that
+/// truck's tessellation of a surface 10¹² mm across, and the expansion of a knot
+/// multiplicity of 2⁶³, never end (docs/robustness.md). Returns the extent of the
+/// CARTESIAN_POINTs (mm; the data are in mm here).
+fn check_magnitudes(ast: &Ast, path: &Path) -> Result<f64, CadError> {
+    fn walk(p: &Parameter, f: &mut dyn FnMut(&Parameter) -> Result<(), String>) -> Result<(), String> {
+        f(p)?;
+        match p {
+            Parameter::List(l) => l.iter().try_for_each(|q| walk(q, f)),
+            Parameter::Typed { parameter, .. } => walk(parameter, f),
+            _ => Ok(()),
+        }
+    }
+    let mut ids: Vec<u64> = ast.records.keys().copied().collect();
+    ids.sort_unstable();
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for id in ids {
+        for r in &ast.records[&id] {
+            let name = r.name.as_str();
+            let lengthy = matches!(
+                name,
+                "CARTESIAN_POINT" | "CYLINDRICAL_SURFACE" | "CONICAL_SURFACE" | "SPHERICAL_SURFACE"
+                    | "TOROIDAL_SURFACE" | "CIRCLE" | "ELLIPSE" | "VECTOR"
+            );
+            let direction = name == "DIRECTION";
+            let spline = name.starts_with("B_SPLINE") || name.starts_with("BEZIER");
+            let point = name == "CARTESIAN_POINT";
+            walk(&r.parameter, &mut |p| {
+                let x = match p {
+                    Parameter::Real(x) => *x,
+                    Parameter::Integer(i) => {
+                        if spline && i.abs() > MAX_SPLINE_INTEGER {
+                            return Err(format!("{name} #{id}: {i} is not a plausible degree or knot multiplicity"));
+                        }
+                        *i as f64
+                    }
+                    _ => return Ok(()),
+                };
+                if (lengthy || direction) && !x.is_finite() {
+                    return Err(format!("{name} #{id}: a number is not finite"));
+                }
+                if lengthy && x.abs() > MAX_LENGTH_MM {
+                    return Err(format!("{name} #{id}: {x} mm is beyond the {MAX_LENGTH_MM} mm any part measures"));
+                }
+                if direction && x.abs() > 1.0e6 {
+                    return Err(format!("{name} #{id}: direction component {x} is not a direction cosine"));
+                }
+                if point {
+                    lo = lo.min(x);
+                    hi = hi.max(x);
+                }
+                Ok(())
+            })
+            .map_err(|m| file_err(path, None, m))?;
+        }
+    }
+    Ok(if hi >= lo { hi - lo } else { 0.0 })
+}
+
 fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, StepImportReport), CadError> {
     let exchange = ruststep::parser::parse(text).map_err(|e| {
         let msg = e.to_string();
@@ -762,6 +827,11 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
         };
     }
     let ast = Ast { records };
+    let extent_mm = check_magnitudes(&ast, path)?;
+    // The tessellation's budget: at most ~2·10⁶ chordal tolerances across the part, so a
+    // surface metres across is meshed coarser instead of for ever (a 1 mm LIGA part keeps
+    // the asked tolerance up to a 100 mm part).
+    let chordal = opts.chordal_tolerance.max(extent_mm * 1000.0 / 2.0e6);
     let mut table = Table::from_data_section(data);
     for sc in table.surface_curve.values_mut() {
         sc.master_representation = PreferredSurfaceCurveRepresentation::Curve3D;
@@ -773,7 +843,7 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     }
     // truck-meshalgo's parameter division of spheres overshoots the requested tolerance
     // by up to 2× (measured: 0.0999 µm asked 0.05): ask for half.
-    let tol_mm = 0.5 * opts.chordal_tolerance / 1000.0;
+    let tol_mm = 0.5 * chordal / 1000.0;
     let mut faces: Vec<Face> = Vec::new();
     let mut features: Vec<Feature> = Vec::new();
     let mut mesh = TriMesh::default();
@@ -797,7 +867,7 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                     format!("face #{} refers to surface entity #{}, which is not in the file", f.id, f.surface_id),
                 ));
             }
-            let small = |r: f64| r <= 2.0 * opts.chordal_tolerance;
+            let small = |r: f64| r <= 2.0 * chordal;
             match elementary(&ast, f.surface_id, um, rad) {
                 Some(Err(why)) => {
                     return Err(file_err(path, None, format!("face #{}: surface entity #{} {name}: {why}", f.id, f.surface_id)))
@@ -813,7 +883,7 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                         None,
                         format!(
                             "face #{}: surface entity #{} {name} has radius {r} µm, below twice the chordal tolerance {} µm",
-                            f.id, f.surface_id, opts.chordal_tolerance
+                            f.id, f.surface_id, chordal
                         ),
                     ))
                 }
@@ -1010,7 +1080,7 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
         faces,
         features,
         mesh,
-        chordal_tolerance: opts.chordal_tolerance,
+        chordal_tolerance: chordal,
         analyses: Vec::new(),
     };
     model.validate()?;

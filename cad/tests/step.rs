@@ -3,7 +3,7 @@
 //! Truth for the import: the STEP files written by OpenCascade 7.9 in
 //! `tests/data/step-opencascade/` with OpenCascade's own face types, volumes and areas
 //! (README there), and the radii written in the files' own entities.
-use mesometry_cad::step::{parse_step, read_step, write_step, StepImportReport};
+use mesometry_cad::step::{parse_step, parse_step_with, read_step, write_step, StepImportReport, StepReadOptions};
 use mesometry_cad::{calibration_ball, helical_spring, liga_gear, BallParams, CadError, GearParams, SpringParams};
 use mesometry_core::index::ModelIndex;
 use mesometry_core::register::{register, RegisterOptions};
@@ -206,14 +206,6 @@ fn built_in_gear_and_ball_round_trip() {
     let dir = tempfile::tempdir().unwrap();
     let gear = liga_gear(&GearParams::default()).unwrap();
     let ball = calibration_ball(&BallParams::default()).unwrap();
-    let spring = helical_spring(&SpringParams::default()).unwrap();
-    // The spring's coil is one NURBS face closed in v (its seam would be used twice in one
-    // truck wire): not exportable yet. The refusal is typed and leaves no file behind.
-    let target = dir.path().join("spring.step");
-    let e = write_step(&spring, &target).unwrap_err();
-    assert!(matches!(e, CadError::Unsupported(_)), "{e}");
-    assert!(!target.exists());
-    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "no temporary file left");
     for (name, model) in [("gear", &gear), ("ball", &ball)] {
         let path = dir.path().join(format!("{name}.step"));
         write_step(model, &path).unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -241,6 +233,58 @@ fn built_in_gear_and_ball_round_trip() {
         // Both meshes are within their chordal tolerances of the same exact solid.
         assert!((v1 - v0).abs() <= a * (model.chordal_tolerance + back.chordal_tolerance), "{name}: {v0} vs {v1}");
     }
+}
+
+#[test]
+fn built_in_spring_round_trips_with_its_coil_split_at_the_seam() {
+    let dir = tempfile::tempdir().unwrap();
+    let spring = helical_spring(&SpringParams::default()).unwrap();
+    // The exported B-rep: coil cut at its seam into two welded halves, a closed shell.
+    let shell = mesometry_cad::brep::model_to_truck(&spring).unwrap();
+    assert_eq!(shell.len(), 4);
+    assert_eq!(shell.shell_condition(), truck_modeling::topology::ShellCondition::Closed);
+    let path = dir.path().join("spring.step");
+    write_step(&spring, &path).unwrap();
+    // Read at 2 µm, not the default 0.05 µm: truck-meshalgo divides each coil half's
+    // parameter domain as one tensor grid fine enough for its worst spot, ~2.6·10⁵
+    // triangles at 2 µm (6 s) but ~10⁷ at 0.05 µm (measured 400 s).
+    let text = std::fs::read_to_string(&path).unwrap();
+    let (back, rep) = parse_step_with(&text, &path, &StepReadOptions { chordal_tolerance: 2.0 }).unwrap();
+    println!("spring: {:?} → {:?}", spring.face_kind_counts(), rep.face_counts);
+    // The coil (closed in v) travels as two exact NURBS halves, cut at v = 1/2; the caps stay planes.
+    assert_eq!(rep.face_counts, counts(&[("nurbs", 2), ("plane", 2)]));
+    assert!(rep.mesh_closed, "{:?}", rep.closedness);
+    assert!(back.mesh.check_closed().is_closed_and_oriented(), "{:?}", back.mesh.check_closed());
+    assert_eq!(rep.orientation_flips, 0);
+    // Volume: the native mesh's vertices lie on the NURBS coil and exact caps, the
+    // re-imported one's on the same surfaces (to 1e-6 µm, below); each is within its
+    // chordal tolerance of that solid everywhere, so the volumes differ by at most
+    // area × (sum of the two chordal tolerances).
+    let (v0, v1, a) = (spring.mesh.volume(), back.mesh.volume(), spring.mesh.area());
+    let bound = a * (spring.chordal_tolerance + back.chordal_tolerance);
+    println!("spring: V {v0:.6e} → {v1:.6e} µm³, |ΔV| {:.3e} ≤ {bound:.3e}", (v1 - v0).abs());
+    assert!((v1 - v0).abs() <= bound, "{v0} vs {v1}");
+    // Every re-imported coil point lies on the native coil surface: the halves are
+    // knot-inserted copies of its control net (exact in exact arithmetic), scaled µm → mm → µm.
+    let native = &spring.faces[0].surface;
+    let mut worst: f64 = 0.0;
+    let mut n = 0;
+    for f in back.faces.iter().filter(|f| matches!(f.surface, SurfaceGeometry::Nurbs(_))) {
+        let SurfaceGeometry::Nurbs(s) = &f.surface else { unreachable!() };
+        let (du, dv) = s.domain();
+        for i in 0..=200 {
+            for j in 0..=8 {
+                let u = du[0] + (du[1] - du[0]) * i as f64 / 200.0;
+                let v = dv[0] + (dv[1] - dv[0]) * j as f64 / 8.0;
+                let p = f.surface.as_surface().point_at(u, v);
+                worst = worst.max(native.project(&p).signed_distance.abs());
+                n += 1;
+            }
+        }
+    }
+    println!("spring: {n} coil samples, worst distance to the native coil {worst:.3e} µm");
+    assert_eq!(n, 2 * 201 * 9);
+    assert!(worst < 1e-6, "{worst}");
 }
 
 fn expect_err(text: &str) -> CadError {
@@ -310,3 +354,4 @@ fn malformed_step_gives_typed_errors() {
     // A missing file.
     assert!(matches!(read_step(Path::new("/nonexistent/x.step")), Err(CadError::File { .. })));
 }
+
