@@ -55,6 +55,11 @@ pub fn load_plugins(specs: &[String], keep_going: bool) -> Result<LoadedPlugins,
     let mut refused = Vec::new();
     for spec in specs {
         if is_library_path(spec) {
+            // A library that is not there is a typing mistake: refused before any work,
+            // keep_going or not (keep_going is for libraries that exist but cannot serve).
+            if !Path::new(spec).is_file() {
+                return Err(CliError::Usage(format!("--plugin {spec}: no such plugin library")));
+            }
             match crate::dynamic::load(Path::new(spec), &mut registry) {
                 Ok(loaded) => requested.extend(loaded.analysis),
                 Err(e) if keep_going => refused.push(AnalysisFailure {
@@ -236,6 +241,13 @@ mod tests {
         for bad in ["defects", "defects.tolerance", ".x=1", "d.=1"] {
             assert!(parse_plugin_options(&[bad.into()]).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_missing_library_is_refused_before_any_work_even_when_keeping_going() {
+        let e = load_plugins(&["./no-such-plugin-library.so".into()], true).err().expect("refused");
+        assert_eq!(e.exit_code(), 2);
+        assert!(e.to_string().contains("no-such-plugin-library.so"), "{e}");
     }
 
     #[test]

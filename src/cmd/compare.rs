@@ -115,13 +115,7 @@ pub fn voids_from_extraction(x: &serde_json::Value) -> Option<(VoidReport, [f64;
     let voids: Vec<mesometry_core::volume::voids::Void> = serde_json::from_value(x.get("voids")?.clone()).ok()?;
     let voxel: [f64; 3] = serde_json::from_value(x.get("voxel_size")?.clone()).ok()?;
     let porosity = x.get("porosity")?.as_f64()?;
-    let part_volume_um3 = match x.get("part_volume_um3").and_then(|v| v.as_f64()) {
-        Some(v) => v,
-        None => {
-            let void_volume: f64 = voids.iter().map(|v| v.volume_um3).sum();
-            if porosity > 0.0 { void_volume / porosity } else { 0.0 }
-        }
-    };
+    let part_volume_um3 = x.get("part_volume_um3")?.as_f64()?;
     Some((VoidReport { voids, part_volume_um3, porosity }, voxel))
 }
 

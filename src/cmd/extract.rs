@@ -379,6 +379,7 @@ fn pipeline<T: Voxel>(
         "removed_components": seg.removed,
         "voids": voids_json["voids"],
         "porosity": voids_json["porosity"],
+        "part_volume_um3": voids_json["part_volume_um3"],
         "preprocess": {
             "sections_in": report.sections_in,
             "sections_per_voxel": report.sections_per_voxel,
