@@ -66,6 +66,34 @@ fn ball_recovers_an_injected_scale_error_and_the_correction_removes_it() {
         assert!(!m[k].is_null(), "{k} missing in {m}");
     }
 
+    // The same through `compare`: a ball leaves the rotations undetermined, so they are
+    // held (and reported as held, their σ null) instead of refusing the scan; the
+    // calibration analysis rotates the registered points back to the scan frame and must
+    // give calibrate's factors — the same least-squares ellipsoid of the same points, up
+    // to the rounding of a rigid motion of coordinates ~10³ µm (≪ 1e-9 relative).
+    let model = d.path().join("ball.json");
+    mesometry_ok(&["model", "--part", "ball", "--param", &diameter, "--out", s(&model)]);
+    let rep = d.path().join("rep");
+    mesometry_ok(&["compare", "--scan", s(&raw), "--model", s(&model), "--plugin", "calibration", "--out", s(&rep), "--quiet"]);
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(rep.join("report.json")).unwrap()).unwrap();
+    assert_eq!(r["registration"]["held_dofs"], serde_json::json!(["rx", "ry", "rz"]), "{}", r["registration"]);
+    assert!(r["registration"]["uncertainty"]["rotation_urad"].as_array().unwrap().iter().all(|v| v.is_null()));
+    // The residuals onto the nominal sphere are the stretch (at most half its form error
+    // either way of the fitted sphere) plus the radius change, plus noise (≈ 0.05 µm).
+    let bound = 0.5 * form + 0.5 * (m["diameter"].as_f64().unwrap() - D).abs() + 0.1;
+    assert!(r["registration"]["rms_um"].as_f64().unwrap() < bound, "{} (bound {bound})", r["registration"]);
+    let sec = r["sections"].as_array().unwrap().iter().find(|x| x["source"] == "calibration").expect("calibration section");
+    let row = |name: &str| {
+        sec["rows"].as_array().unwrap().iter().find(|x| x["name"] == name).unwrap_or_else(|| panic!("{name} in {sec}"))
+            ["measured"]
+            .as_f64()
+            .unwrap()
+    };
+    for (a, axis) in ["X", "Y", "Z"].iter().enumerate() {
+        let f = row(&format!("scale factor {axis}"));
+        assert!((f - scale[a]).abs() < 1e-9, "axis {axis}: compare {f} vs calibrate {}", scale[a]);
+    }
+
     // Corrected extraction: every per-axis diameter back to the nominal. (The factors
     // were derived against the nominal, so this checks that --scale applies them along the
     // right axes and about the origin, and that the fit is consistent under scaling.)

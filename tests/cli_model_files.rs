@@ -28,14 +28,12 @@ fn gear_round_trips_through_every_model_format() {
         let kinds = &i["surface_kinds"];
         eprintln!("{ext}: {kinds} volume {}", i["volume_um3"]);
         assert_eq!(kinds["cylinder"], 32, "{ext}: {kinds}");
-        // STEP keeps the faces as they are. A mesh made exact again gets every cylinder
-        // back and the planes within a few: unlabelled (STL) one more, where two coplanar
-        // native faces meet; with the feature groups as labels (OBJ, glTF) the web arms
-        // come back as 39 faces instead of 30 (not yet explained; noted in the issue).
-        // Measured: 1812, 1813, 1821, 1821.
-        let planes = kinds["plane"].as_u64().unwrap();
-        let most = if ext == "step" { 1812 } else if ext == "stl" { 1813 } else { 1822 };
-        assert!((1812..=most).contains(&planes), "{ext}: {planes} planes");
+        // STEP keeps the faces as they are; a mesh made exact again (unlabelled STL, OBJ
+        // and glTF with the feature groups as labels) gets the native faces back: every
+        // facet a plane of its own, every cylinder whole — including the window fillets,
+        // whose end strips once stayed 2-triangle planes when they happened to seed
+        // (mesometry_core::exact: growth looks ahead, adjacent regions are merged).
+        assert_eq!(kinds["plane"], 1812, "{ext}: {kinds}");
         assert_eq!(i["closed"], true, "{ext}");
         // Same tessellation (mesh formats, f32 rounding ≈ 2e-5 µm × area) or a new one
         // within the chordal tolerance (STEP: |ΔV| ≤ area × 2ε, ε = 0.05 µm).

@@ -15,6 +15,8 @@ pub mod profile;
 pub mod spring;
 #[cfg(feature = "step")]
 pub mod step;
+#[cfg(feature = "step")]
+mod step_graph;
 pub mod tessellate;
 
 pub use error::CadError;

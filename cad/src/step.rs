@@ -29,8 +29,12 @@
 //! read here and applied, coordinates become micrometres; faces or edges truck-stepio
 //! silently drops are detected by counting and turned into errors; the tessellation is
 //! truck-meshalgo's robust triangulation of the compressed shell (full-circle edges make
-//! the uncompressed `Shell::extract` fail). Every call into truck runs under
-//! `catch_unwind`: no input can panic through this module.
+//! the uncompressed `Shell::extract` fail), at the asked chordal tolerance unless that
+//! would exceed [`TRIANGLE_BUDGET`] triangles — estimated beforehand from truck's own
+//! `parameter_division` of every face; the tolerance then doubles until the estimate fits
+//! ([`StepImportReport::tolerance_raised_for`]). Each face's boundary vertices are put
+//! back on the shared edge polylines before the weld, so faces meet exactly. Every call
+//! into truck runs under `catch_unwind`: no input can panic through this module.
 //!
 //! # Export ([`write_step`], [`step_string`])
 //! [`crate::brep::model_to_truck`] builds the welded B-rep of planes, cylinders, cones
@@ -64,11 +68,14 @@ use tm::{BoundedCurve, Invertible, ParametricCurve, Transformed};
 pub struct StepReadOptions {
     /// Chordal tolerance of the tessellation (µm).
     pub chordal_tolerance: f64,
+    /// Most triangles the tessellation may have; the tolerance is raised (doubled) until
+    /// truck-meshalgo's estimate fits. Default [`TRIANGLE_BUDGET`].
+    pub triangle_budget: f64,
 }
 
 impl Default for StepReadOptions {
     fn default() -> Self {
-        StepReadOptions { chordal_tolerance: 0.05 }
+        StepReadOptions { chordal_tolerance: 0.05, triangle_budget: TRIANGLE_BUDGET }
     }
 }
 
@@ -99,6 +106,19 @@ pub struct StepImportReport {
     pub orientation_flips: usize,
     /// Boundary curves of plane faces written as polylines (B-spline edges).
     pub polyline_trim_curves: usize,
+    /// Chordal tolerance (µm) the tessellation was made at — the model's
+    /// `chordal_tolerance`. The asked [`StepReadOptions::chordal_tolerance`] unless
+    /// [`Self::tolerance_raised_for`] says why not.
+    pub tessellation_tolerance_um: f64,
+    /// Why the tessellation tolerance is above the asked one, or `None`: the part's
+    /// extent (more than 2·10⁶ asked tolerances across; the tolerance is then extent/2·10⁶)
+    /// or the triangle budget ([`TRIANGLE_BUDGET`]: the asked tolerance would make more
+    /// triangles, so it was doubled until the estimate fits; the message gives both counts).
+    pub tolerance_raised_for: Option<String>,
+    /// Triangles truck-meshalgo's own parameter divisions predict at the tolerance used
+    /// (an upper bound: the full (u, v) grid over each face's parameter box, plus the edge
+    /// polylines' points); compare with the mesh's actual count.
+    pub estimated_triangles: usize,
 }
 
 fn file_err(path: &Path, line: Option<usize>, message: impl Into<String>) -> CadError {
@@ -138,6 +158,9 @@ pub fn parse_step_with(text: &str, path: &Path, opts: &StepReadOptions) -> Resul
             "chordal tolerance {} µm must exceed 1e-4 µm",
             opts.chordal_tolerance
         )));
+    }
+    if !(opts.triangle_budget.is_finite() && opts.triangle_budget >= 100.0) {
+        return Err(CadError::InvalidParameter(format!("triangle budget {} must be at least 100", opts.triangle_budget)));
     }
     match catch_unwind(AssertUnwindSafe(|| import(text, path, opts))) {
         Ok(r) => r,
@@ -727,6 +750,40 @@ fn scale_lengths(entities: &mut [EntityInstance], f: f64) {
     }
 }
 
+/// Scales every DIRECTION to unit length. ISO 10303-42 defines a direction by its ratios,
+/// normalised where used; truck takes them as written, so the fuzz harness's sphere with
+/// axis ratios (65535, 0, 1) was tessellated as an object 100 m across (4.5 s) while its
+/// exact surface was the 1.6 mm ball. A zero or non-finite direction is an error.
+fn normalize_directions(entities: &mut [EntityInstance]) -> Result<(), String> {
+    for e in entities {
+        let (id, recs): (u64, Vec<&mut Record>) = match e {
+            EntityInstance::Simple { id, record } => (*id, vec![record]),
+            EntityInstance::Complex { id, subsuper } => (*id, subsuper.0.iter_mut().collect()),
+        };
+        for r in recs {
+            if r.name != "DIRECTION" {
+                continue;
+            }
+            let Parameter::List(l) = &mut r.parameter else { continue };
+            let Some(Parameter::List(ratios)) = l.get_mut(1) else { continue };
+            let value = |p: &Parameter| match p {
+                Parameter::Real(x) => Some(*x),
+                Parameter::Integer(i) => Some(*i as f64),
+                _ => None,
+            };
+            let Some(v) = ratios.iter().map(value).collect::<Option<Vec<f64>>>() else { continue };
+            let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if !(norm.is_finite() && norm > 0.0) {
+                return Err(format!("DIRECTION #{id}: direction ratios {v:?} have no direction (zero or not finite)"));
+            }
+            for (p, x) in ratios.iter_mut().zip(v) {
+                *p = Parameter::Real(x / norm);
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Largest length (mm) a coordinate or radius may have: 10 m, far beyond any part
 /// mesometry measures, far below what makes the tessellation run for ever.
 const MAX_LENGTH_MM: f64 = 1.0e4;
@@ -764,8 +821,13 @@ fn check_magnitudes(ast: &Ast, path: &Path) -> Result<f64, CadError> {
                 let x = match p {
                     Parameter::Real(x) => *x,
                     Parameter::Integer(i) => {
-                        if spline && i.abs() > MAX_SPLINE_INTEGER {
-                            return Err(format!("{name} #{id}: {i} is not a plausible degree or knot multiplicity"));
+                        // Degrees and knot multiplicities are ≥ 1; truck-stepio turns a
+                        // negative one into a usize of 2⁶⁴ − 1 and a knot vector that
+                        // fills the memory (the fuzz harness: 24 GB for a 10 KB file).
+                        if spline && !(1..=MAX_SPLINE_INTEGER).contains(i) {
+                            return Err(format!(
+                                "{name} #{id}: {i} is not a plausible degree or knot multiplicity (1 to {MAX_SPLINE_INTEGER})"
+                            ));
                         }
                         *i as f64
                     }
@@ -776,9 +838,6 @@ fn check_magnitudes(ast: &Ast, path: &Path) -> Result<f64, CadError> {
                 }
                 if lengthy && x.abs() > MAX_LENGTH_MM {
                     return Err(format!("{name} #{id}: {x} mm is beyond the {MAX_LENGTH_MM} mm any part measures"));
-                }
-                if direction && x.abs() > 1.0e6 {
-                    return Err(format!("{name} #{id}: direction component {x} is not a direction cosine"));
                 }
                 if point {
                     lo = lo.min(x);
@@ -792,7 +851,281 @@ fn check_magnitudes(ast: &Ast, path: &Path) -> Result<f64, CadError> {
     Ok(if hi >= lo { hi - lo } else { 0.0 })
 }
 
+type CShell = CompressedShell<tm::Point3, sa::Curve3D, sa::Surface>;
+type UvRange = ((f64, f64), (f64, f64));
+
+/// Triangle budget of the import's tessellation for the whole part. The mesh carries
+/// volume, area, the BVH candidate search (bounded by the model's chordal tolerance, so a
+/// coarser mesh stays correct), sampling (samples are projected onto the exact faces) and
+/// display: none of them needs 10⁶ triangles on a LIGA part (the largest OpenCascade
+/// fixture has 1.6·10⁵). Beyond it truck-meshalgo's time grows faster than the count
+/// (its in-trim test is O(grid points × boundary points)): measured on the built-in
+/// spring, 2.6·10⁵ triangles 8 s, 7·10⁵ 20 s, 1.05·10⁶ ~60 s, 10⁷ 400 s.
+pub const TRIANGLE_BUDGET: f64 = 1.0e6;
+
+/// The (u, v) box truck-meshalgo divides for face `f`: the bounding box of the face's
+/// boundary in the surface's parameters (what `insert_surface` takes from the trimming
+/// polygon), the whole period in a periodic direction the boundary winds around, the
+/// surface's own range where the boundary says nothing (no boundary, or holes only).
+/// Boundary points are the edges' 33 samples each, projected as truck-meshalgo projects
+/// them (exact search first, nearest point second, hint chained along the loop).
+fn face_uv_range(cs: &CShell, f: usize) -> Option<UvRange> {
+    use tm::{SearchNearestParameter, SearchParameter, D2};
+    let face = &cs.faces[f];
+    let s = &face.surface;
+    let (ur, vr) = tm::ParametricSurface::try_range_tuple(s);
+    let periods = [tm::ParametricSurface::u_period(s), tm::ParametricSurface::v_period(s)];
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    let mut wraps = [false; 2];
+    let mut outer = false;
+    for b in &face.boundaries {
+        let mut prev: Option<(f64, f64)> = None;
+        let mut first: Option<(f64, f64)> = None;
+        let mut area = 0.0;
+        for ei in b {
+            let Some(e) = cs.edges.get(ei.index) else { continue };
+            let (t0, t1) = e.curve.range_tuple();
+            for k in 0..=32 {
+                let k = if ei.orientation { k } else { 32 - k };
+                let p = e.curve.subs(t0 + (t1 - t0) * k as f64 / 32.0);
+                let found = SearchParameter::<D2>::search_parameter(s, p, prev, 100)
+                    .or_else(|| SearchParameter::<D2>::search_parameter(s, p, None, 100))
+                    .or_else(|| SearchNearestParameter::<D2>::search_nearest_parameter(s, p, prev, 100))
+                    .or_else(|| SearchNearestParameter::<D2>::search_nearest_parameter(s, p, None, 100));
+                let Some(mut uv) = found else { continue };
+                if !(uv.0.is_finite() && uv.1.is_finite()) {
+                    continue;
+                }
+                if let Some(q) = prev {
+                    // Unwrap across the seam as truck-meshalgo does (nearest copy).
+                    if let Some(per) = periods[0] {
+                        uv.0 -= per * ((uv.0 - q.0) / per).round();
+                    }
+                    if let Some(per) = periods[1] {
+                        uv.1 -= per * ((uv.1 - q.1) / per).round();
+                    }
+                    area += (q.0 + uv.0) * (uv.1 - q.1);
+                }
+                lo = [lo[0].min(uv.0), lo[1].min(uv.1)];
+                hi = [hi[0].max(uv.0), hi[1].max(uv.1)];
+                first.get_or_insert(uv);
+                prev = Some(uv);
+            }
+        }
+        if let (Some(a), Some(z)) = (first, prev) {
+            for d in 0..2 {
+                let (x0, x1) = if d == 0 { (a.0, z.0) } else { (a.1, z.1) };
+                if periods[d].is_some_and(|per| (x1 - x0).abs() > 0.5 * per) {
+                    wraps[d] = true;
+                }
+            }
+            area += (z.0 + a.0) * (a.1 - z.1);
+            outer |= area > 0.0;
+        }
+    }
+    // A loop winding around a period is closed by truck-meshalgo along the range's ends:
+    // an outer boundary.
+    outer |= wraps[0] || wraps[1];
+    let known = hi[0] >= lo[0] && hi[1] >= lo[1] && outer;
+    let side = |r: Option<(f64, f64)>, d: usize| -> Option<(f64, f64)> {
+        match (known, periods[d], r) {
+            (true, Some(per), r) if wraps[d] => Some(r.unwrap_or((lo[d], lo[d] + per))),
+            // Shifted by whole periods into the range, as truck-meshalgo shifts a loop.
+            (true, Some(per), Some(r)) => {
+                let shift = per * (((lo[d] + hi[d]) / 2.0 - r.0) / per).floor();
+                Some((lo[d] - shift, hi[d] - shift))
+            }
+            (true, None, Some(r)) => Some((lo[d].max(r.0), hi[d].min(r.1))),
+            (true, _, None) => Some((lo[d], hi[d])),
+            // No boundary, or holes only: truck-meshalgo divides the surface's whole range.
+            (false, _, r) => r,
+        }
+    };
+    let (u, v) = (side(ur, 0)?, side(vr, 1)?);
+    (u.1 >= u.0 && v.1 >= v.0).then_some((u, v))
+}
+
+/// truck-meshalgo's triangle count for `shells` at tolerance `tol` (mm), from its own
+/// divisions: each face's `parameter_division` grid over its (u, v) box (two triangles a
+/// cell; an upper bound for a trimmed face) plus the edge polylines' points (each the
+/// corner of about one triangle in either face).
+fn triangle_estimate(shells: &[(&CShell, Vec<Option<UvRange>>)], tol: f64) -> f64 {
+    use tm::{ParameterDivision1D, ParameterDivision2D};
+    let mut n = 0.0;
+    for (cs, ranges) in shells {
+        for e in &cs.edges {
+            n += 2.0 * e.curve.parameter_division(e.curve.range_tuple(), tol).0.len() as f64;
+        }
+        for (face, r) in cs.faces.iter().zip(ranges) {
+            if let Some(r) = r {
+                let (ud, vd) = face.surface.parameter_division(*r, tol);
+                n += 2.0 * (ud.len().saturating_sub(1) * vd.len().saturating_sub(1)) as f64;
+            }
+        }
+    }
+    n
+}
+
+/// How far (mm) a face's boundary vertex may lie from its edge's polyline point and still
+/// be moved onto it. truck-meshalgo re-projects each edge polyline point onto every face
+/// it bounds and evaluates the surface there; its Newton iterations stop at truck's
+/// `TOLERANCE` (1e-6, mm here) relative to the derivatives, so the two faces' copies of a
+/// point differ: measured 8.5e-8 mm on the spring's coil/cap circle (1.4e-7 of its size,
+/// above the weld's 1e-7: 32 open edges at 1 µm). 10× `TOLERANCE`, but at most a tenth
+/// of the tessellation tolerance, far below any triangle's edge.
+fn snap_distance(tol_mm: f64) -> f64 {
+    (10.0 * tm::TOLERANCE).min(0.1 * tol_mm)
+}
+
+/// The points of a shell's tessellated edges, hashed on a grid of `cell` mm.
+struct EdgePoints {
+    cell: f64,
+    grid: HashMap<[i64; 3], Vec<tm::Point3>>,
+}
+
+impl EdgePoints {
+    fn new(points: impl Iterator<Item = tm::Point3>, cell: f64) -> Self {
+        let mut e = EdgePoints { cell, grid: HashMap::new() };
+        for p in points {
+            e.grid.entry(e.key(p)).or_default().push(p);
+        }
+        e
+    }
+
+    fn key(&self, p: tm::Point3) -> [i64; 3] {
+        [(p.x / self.cell).floor() as i64, (p.y / self.cell).floor() as i64, (p.z / self.cell).floor() as i64]
+    }
+
+    /// The nearest edge point within `cell` of `p`.
+    fn nearest(&self, p: tm::Point3) -> Option<tm::Point3> {
+        use tm::MetricSpace;
+        let k = self.key(p);
+        let mut best: Option<(f64, tm::Point3)> = None;
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    for q in self.grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz]).into_iter().flatten() {
+                        let d = p.distance(*q);
+                        if d <= self.cell && best.is_none_or(|(bd, _)| d < bd) {
+                            best = Some((d, *q));
+                        }
+                    }
+                }
+            }
+        }
+        best.map(|(_, q)| q)
+    }
+}
+
+/// A face's vertex positions with its boundary vertices (ends of triangle edges used
+/// once) moved onto the shell's edge polyline points they are copies of, so the faces
+/// sharing an edge share its points exactly and the weld closes them.
+fn snap_boundary(positions: &[tm::Point3], tris: &[[usize; 3]], edges: &EdgePoints) -> Vec<tm::Point3> {
+    let mut uses: HashMap<(usize, usize), u32> = HashMap::new();
+    for t in tris {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *uses.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+        }
+    }
+    let mut out = positions.to_vec();
+    let mut done = HashSet::new();
+    for (&(a, b), _) in uses.iter().filter(|(_, &n)| n == 1) {
+        for v in [a, b] {
+            if v < out.len() && done.insert(v) {
+                if let Some(q) = edges.nearest(positions[v]) {
+                    out[v] = q;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// What [`budget_tolerance`] chose.
+struct Budgeted {
+    /// Tolerance (mm) to give truck-meshalgo.
+    tolerance: f64,
+    /// [`triangle_estimate`] at it.
+    estimate: f64,
+    /// The count at the next finer step, which exceeds the budget: estimated, or (when
+    /// `true`) predicted from the growth of the coarser steps and not computed. `None`
+    /// when the asked tolerance fits, or when even the cap does not.
+    rejected: Option<(f64, bool)>,
+}
+
+/// The tolerance (mm) to tessellate `shells` at: `asked`, or the finest of `asked`·2ᵏ
+/// whose [`triangle_estimate`] fits `budget`, but never above `cap` (then the budget is
+/// exceeded). Searched coarse to fine, from the largest step not above `start`: the
+/// estimate costs about what truck's own division does (12 µs a triangle on the spring's
+/// coil, whose every NURBS evaluation sums all control points), so starting at the asked
+/// tolerance would cost what the budget is there to avoid. A finer step is not even
+/// estimated when the growth of the last two (×2–×4 a halving: each direction of the
+/// dyadic grid doubles or not) predicts it over the budget.
+fn budget_tolerance(shells: &[(&CShell, Vec<Option<UvRange>>)], asked: f64, start: f64, cap: f64, budget: f64) -> Budgeted {
+    let cap = cap.max(asked);
+    let step = |k: i32| asked * 2f64.powi(k);
+    let mut k = 0;
+    while k < 64 && step(k + 1) <= start.min(cap) {
+        k += 1;
+    }
+    let mut n = triangle_estimate(shells, step(k));
+    // Too many already at the start: coarser, up to the cap.
+    while n > budget && k < 64 && step(k + 1) <= cap {
+        k += 1;
+        n = triangle_estimate(shells, step(k));
+    }
+    if n > budget {
+        return Budgeted { tolerance: step(k), estimate: n, rejected: None };
+    }
+    // Finer while the next step fits.
+    let mut coarser: Option<f64> = None;
+    while k > 0 {
+        if let Some(c) = coarser.filter(|&c| c > 0.0) {
+            let predicted = n * (n / c).clamp(1.0, 4.0);
+            if predicted > budget {
+                return Budgeted { tolerance: step(k), estimate: n, rejected: Some((predicted, true)) };
+            }
+        }
+        let n1 = triangle_estimate(shells, step(k - 1));
+        if n1 > budget {
+            return Budgeted { tolerance: step(k), estimate: n, rejected: Some((n1, false)) };
+        }
+        k -= 1;
+        coarser = Some(n);
+        n = n1;
+    }
+    Budgeted { tolerance: asked, estimate: n, rejected: None }
+}
+
+/// The line of the second `#id =` in `text` (the duplicate definition), if it can be found.
+fn duplicate_line(text: &str, id: u64) -> Option<usize> {
+    let tag = format!("#{id}");
+    let mut found = 0;
+    for (i, line) in text.lines().enumerate() {
+        let l = line.trim_start();
+        if let Some(rest) = l.strip_prefix(&tag) {
+            if rest.trim_start().starts_with('=') && !rest.starts_with(|c: char| c.is_ascii_digit()) {
+                found += 1;
+                if found == 2 {
+                    return Some(i + 1);
+                }
+            }
+        }
+    }
+    None
+}
+
 fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, StepImportReport), CadError> {
+    // ruststep's parser and its entity resolution recurse without a bound: refuse what
+    // would overflow the stack (an abort, not a panic) before they see it.
+    if let Some(line) = crate::step_graph::too_deep_nesting(text) {
+        return Err(file_err(
+            path,
+            Some(line),
+            format!("parentheses nest deeper than {} levels; no STEP entity needs that", crate::step_graph::MAX_NESTING),
+        ));
+    }
     let exchange = ruststep::parser::parse(text).map_err(|e| {
         let msg = e.to_string();
         // nom's rendered error names the line: "at line 12:" / "0: at line 12, in …".
@@ -801,6 +1134,21 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
         file_err(path, line, format!("not a valid ISO 10303-21 file: {first}"))
     })?;
     let data0 = exchange.data.first().ok_or_else(|| file_err(path, None, "no DATA section"))?;
+    // Instance names are unique (ISO 10303-21 §11). A duplicate would let the checks below
+    // see one entity and truck-stepio resolve the other: the fuzz harness found a PCURVE
+    // and a context both named #341, a reference cycle only truck saw (stack overflow).
+    {
+        let mut seen = HashSet::new();
+        for e in &data0.entities {
+            let id = match e {
+                EntityInstance::Simple { id, .. } | EntityInstance::Complex { id, .. } => *id,
+            };
+            if !seen.insert(id) {
+                let line = duplicate_line(text, id);
+                return Err(file_err(path, line, format!("entity #{id} is defined twice; instance names must be unique")));
+            }
+        }
+    }
     let (um, rad) = {
         let mut records: HashMap<u64, Vec<&Record>> = HashMap::new();
         for e in &data0.entities {
@@ -816,6 +1164,7 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     if (um - 1000.0).abs() > 1e-12 * um {
         scale_lengths(&mut data.entities, um / 1000.0);
     }
+    normalize_directions(&mut data.entities).map_err(|why| file_err(path, None, why))?;
     let data = &data;
     let file_um = um;
     let um = 1000.0;
@@ -828,10 +1177,16 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     }
     let ast = Ast { records };
     let extent_mm = check_magnitudes(&ast, path)?;
+    let mut shells: Vec<u64> =
+        ast.records.keys().copied().filter(|&id| ast.has(id, "CLOSED_SHELL") || ast.has(id, "OPEN_SHELL")).collect();
+    shells.sort_unstable();
+    crate::step_graph::check_reference_graph(&ast.records, &shells).map_err(|why| file_err(path, None, why))?;
+    crate::step_graph::check_placements(&ast.records).map_err(|why| file_err(path, None, why))?;
     // The tessellation's budget: at most ~2·10⁶ chordal tolerances across the part, so a
     // surface metres across is meshed coarser instead of for ever (a 1 mm LIGA part keeps
     // the asked tolerance up to a 100 mm part).
-    let chordal = opts.chordal_tolerance.max(extent_mm * 1000.0 / 2.0e6);
+    let extent_chordal = extent_mm * 1000.0 / 2.0e6;
+    let chordal = opts.chordal_tolerance.max(extent_chordal);
     let mut table = Table::from_data_section(data);
     for sc in table.surface_curve.values_mut() {
         sc.master_representation = PreferredSurfaceCurveRepresentation::Curve3D;
@@ -841,14 +1196,11 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     if shell_ids.is_empty() {
         return Err(file_err(path, None, "no CLOSED_SHELL or OPEN_SHELL: the file holds no B-rep solid"));
     }
-    // truck-meshalgo's parameter division of spheres overshoots the requested tolerance
-    // by up to 2× (measured: 0.0999 µm asked 0.05): ask for half.
-    let tol_mm = 0.5 * chordal / 1000.0;
-    let mut faces: Vec<Face> = Vec::new();
-    let mut features: Vec<Feature> = Vec::new();
-    let mut mesh = TriMesh::default();
     let mut report = StepImportReport { unit: units_enum(file_um), unit_to_micrometres: file_um, shells: shell_ids.len(), ..Default::default() };
-    let mut names = HashSet::new();
+    // Smallest radius of an elementary sphere, cylinder or torus (µm): the triangle budget
+    // may not raise the tolerance to where truck-meshalgo cannot divide it (see `small`).
+    let mut min_radius = f64::INFINITY;
+    let mut converted = Vec::new();
     for sid in shell_ids {
         let step_faces = shell_faces(&ast, sid, path)?;
         // Surfaces first: unsupported entities are named before truck is asked.
@@ -868,7 +1220,16 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                 ));
             }
             let small = |r: f64| r <= 2.0 * chordal;
-            match elementary(&ast, f.surface_id, um, rad) {
+            let elem = elementary(&ast, f.surface_id, um, rad);
+            if let Some(Ok(
+                SurfaceGeometry::Sphere(Sphere { radius: r, .. })
+                | SurfaceGeometry::Cylinder(Cylinder { radius: r, .. })
+                | SurfaceGeometry::Torus(Torus { minor_radius: r, .. }),
+            )) = elem
+            {
+                min_radius = min_radius.min(r);
+            }
+            match elem {
                 Some(Err(why)) => {
                     return Err(file_err(path, None, format!("face #{}: surface entity #{} {name}: {why}", f.id, f.surface_id)))
                 }
@@ -967,9 +1328,59 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                 edge_ids.len().max(cs.edges.len())
             )));
         }
+        converted.push((step_faces, cs));
+    }
+    // The tessellation tolerance. truck-meshalgo's parameter division of spheres
+    // overshoots the requested tolerance by up to 2× (measured: 0.0999 µm asked 0.05):
+    // it is asked for half the chordal tolerance. Then the triangle budget: where the
+    // asked tolerance would make more than TRIANGLE_BUDGET triangles (a NURBS coil is
+    // divided as one tensor grid fine enough for its worst spot), the tolerance doubles
+    // until it fits — never past half the smallest elementary radius, which stays above
+    // twice the tolerance truck is given, as `small` requires.
+    let mut tol_mm = 0.5 * chordal / 1000.0;
+    {
+        let shells: Vec<(&CShell, Vec<Option<UvRange>>)> =
+            converted.iter().map(|(_, cs)| (cs, (0..cs.faces.len()).map(|f| face_uv_range(cs, f)).collect())).collect();
+        // The search starts at 1/512 of the part: a few hundred divisions a face at most.
+        // Never coarser than the part itself.
+        let cap = (0.25 * min_radius / 1000.0).min(extent_mm);
+        let budget = opts.triangle_budget;
+        let b = budget_tolerance(&shells, tol_mm, extent_mm / 512.0, cap, budget);
+        report.estimated_triangles = b.estimate.round() as usize;
+        if b.tolerance > tol_mm {
+            report.tolerance_raised_for = Some(match b.rejected {
+                Some((n1, predicted)) => format!(
+                    "triangle budget: {} {n1:.3e} triangles at {} µm exceed {budget:.0e}; {:.3e} at {} µm",
+                    if predicted { "a predicted" } else { "an estimated" },
+                    b.tolerance * 1000.0,
+                    b.estimate,
+                    2.0 * b.tolerance * 1000.0
+                ),
+                None => format!(
+                    "triangle budget: {:.3e} triangles at {} µm, the coarsest tolerance allowed (half the smallest radius, \
+                     or the part's size), still exceed {budget:.0e}",
+                    b.estimate,
+                    2.0 * b.tolerance * 1000.0
+                ),
+            });
+        } else if chordal > opts.chordal_tolerance {
+            report.tolerance_raised_for = Some(format!(
+                "part extent: {extent_mm} mm is more than 2·10⁶ asked tolerances across"
+            ));
+        }
+        tol_mm = b.tolerance;
+    }
+    let chordal = 2.0 * tol_mm * 1000.0;
+    report.tessellation_tolerance_um = chordal;
+    let mut faces: Vec<Face> = Vec::new();
+    let mut features: Vec<Feature> = Vec::new();
+    let mut mesh = TriMesh::default();
+    let mut names = HashSet::new();
+    for (step_faces, cs) in converted {
         // From here on truck coordinates are mm: 1000 µm each.
         let k_um = 1000.0;
         let meshed = cs.robust_triangulation(tol_mm);
+        let edge_points = EdgePoints::new(meshed.edges.iter().flat_map(|e| e.curve.iter().copied()), snap_distance(tol_mm));
         let base_face = faces.len();
         for (k, sf) in step_faces.iter().enumerate() {
             let fi = base_face + k;
@@ -1036,7 +1447,9 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
             match &meshed.faces[k].surface {
                 Some(poly) => {
                     let b = mesh.vertices.len() as u32;
-                    mesh.vertices.extend(poly.positions().iter().map(|p| Point3::new(p.x * k_um, p.y * k_um, p.z * k_um)));
+                    let tris: Vec<[usize; 3]> = poly.faces().triangle_iter().map(|t| [t[0].pos, t[1].pos, t[2].pos]).collect();
+                    let positions = snap_boundary(poly.positions(), &tris, &edge_points);
+                    mesh.vertices.extend(positions.iter().map(|p| Point3::new(p.x * k_um, p.y * k_um, p.z * k_um)));
                     let t0 = mesh.triangles.len();
                     for t in poly.faces().triangle_iter() {
                         mesh.triangles.push([b + t[0].pos as u32, b + t[1].pos as u32, b + t[2].pos as u32]);
@@ -1068,8 +1481,9 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     // Faces share their edges' polylines, but the robust triangulation re-projects the
     // boundary points onto each face's surface: the two copies of a shared point agree to
     // ~1e-9 of the part size (measured: welding at 1e-9 leaves the filleted box open, at
-    // 1e-8 it closes). Weld at 1e-7 of the size — 0.1 nm on a 1 mm part, far below any
-    // triangle edge and the chordal tolerance.
+    // 1e-8 it closes), or worse on a NURBS (1.4e-7 on the spring), which `snap_boundary`
+    // has already put back on the edge's points. Weld at 1e-7 of the size — 0.1 nm on a
+    // 1 mm part, far below any triangle edge and the chordal tolerance.
     mesh.weld(1e-7 * size);
     report.closedness = mesh.check_closed();
     report.mesh_closed = report.closedness.is_closed_and_oriented();

@@ -3,7 +3,7 @@
 //! Truth for the import: the STEP files written by OpenCascade 7.9 in
 //! `tests/data/step-opencascade/` with OpenCascade's own face types, volumes and areas
 //! (README there), and the radii written in the files' own entities.
-use mesometry_cad::step::{parse_step, parse_step_with, read_step, write_step, StepImportReport, StepReadOptions};
+use mesometry_cad::step::{parse_step, parse_step_with, read_step, write_step, StepImportReport, StepReadOptions, TRIANGLE_BUDGET};
 use mesometry_cad::{calibration_ball, helical_spring, liga_gear, BallParams, CadError, GearParams, SpringParams};
 use mesometry_core::index::ModelIndex;
 use mesometry_core::register::{register, RegisterOptions};
@@ -94,6 +94,14 @@ fn opencascade_files_import_with_their_face_types_volumes_and_areas() {
             (a - a_occ) / a_occ
         );
         assert_eq!(rep.face_counts, counts(occ.kinds), "{}", occ.file);
+        // Far below the triangle budget: meshed at the asked (default) tolerance.
+        assert_eq!(rep.tolerance_raised_for, None, "{}", occ.file);
+        assert_eq!(rep.tessellation_tolerance_um, StepReadOptions::default().chordal_tolerance, "{}", occ.file);
+        assert_eq!(m.chordal_tolerance, rep.tessellation_tolerance_um, "{}", occ.file);
+        // The estimate is truck's own full-grid division of each face's (u, v) box: an upper
+        // bound on the triangles of the trimmed faces, within a small factor of them.
+        let nt = m.mesh.triangles.len();
+        assert!(nt <= rep.estimated_triangles && (rep.estimated_triangles as f64) < 4.0 * nt as f64, "{}: {nt} vs {}", occ.file, rep.estimated_triangles);
         assert_eq!(rep.unit, Units::Millimetre);
         assert_eq!(m.units, Units::Millimetre);
         assert!((rep.unit_to_micrometres - 1000.0).abs() < 1e-12);
@@ -245,12 +253,33 @@ fn built_in_spring_round_trips_with_its_coil_split_at_the_seam() {
     assert_eq!(shell.shell_condition(), truck_modeling::topology::ShellCondition::Closed);
     let path = dir.path().join("spring.step");
     write_step(&spring, &path).unwrap();
-    // Read at 2 µm, not the default 0.05 µm: truck-meshalgo divides each coil half's
-    // parameter domain as one tensor grid fine enough for its worst spot, ~2.6·10⁵
-    // triangles at 2 µm (6 s) but ~10⁷ at 0.05 µm (measured 400 s).
+    // Read at the default options: truck-meshalgo divides each coil half's parameter
+    // domain as one tensor grid fine enough for its worst spot, ~10⁷ triangles at the
+    // default 0.05 µm (measured 400 s); the triangle budget raises the tolerance.
     let text = std::fs::read_to_string(&path).unwrap();
-    let (back, rep) = parse_step_with(&text, &path, &StepReadOptions { chordal_tolerance: 2.0 }).unwrap();
+    let t0 = std::time::Instant::now();
+    let (back, rep) = parse_step(&text, &path).unwrap();
+    println!(
+        "spring: import {:.1} s, {} triangles (estimated {}), tolerance {} µm: {:?}",
+        t0.elapsed().as_secs_f64(),
+        back.mesh.triangles.len(),
+        rep.estimated_triangles,
+        rep.tessellation_tolerance_um,
+        rep.tolerance_raised_for
+    );
     println!("spring: {:?} → {:?}", spring.face_kind_counts(), rep.face_counts);
+    // What the budget gives: a doubling of the asked tolerance (never the asked one: 0.05 µm
+    // would make ~10⁷), recorded as the model's, whose estimate fits the budget and is
+    // an upper bound of the triangles truck made (the coil halves are whole (u, v) rectangles,
+    // so the full-grid estimate is nearly exact: within 5 %).
+    let asked = StepReadOptions::default().chordal_tolerance;
+    let doublings = (rep.tessellation_tolerance_um / asked).log2();
+    assert!(doublings >= 1.0 && (doublings - doublings.round()).abs() < 1e-9, "{}", rep.tessellation_tolerance_um);
+    assert_eq!(back.chordal_tolerance, rep.tessellation_tolerance_um);
+    assert!(rep.tolerance_raised_for.as_deref().is_some_and(|w| w.starts_with("triangle budget")), "{:?}", rep.tolerance_raised_for);
+    let nt = back.mesh.triangles.len() as f64;
+    assert!(rep.estimated_triangles as f64 <= TRIANGLE_BUDGET, "{}", rep.estimated_triangles);
+    assert!(nt <= rep.estimated_triangles as f64 && rep.estimated_triangles as f64 <= 1.05 * nt, "{nt} vs {}", rep.estimated_triangles);
     // The coil (closed in v) travels as two exact NURBS halves, cut at v = 1/2; the caps stay planes.
     assert_eq!(rep.face_counts, counts(&[("nurbs", 2), ("plane", 2)]));
     assert!(rep.mesh_closed, "{:?}", rep.closedness);
@@ -355,3 +384,15 @@ fn malformed_step_gives_typed_errors() {
     assert!(matches!(read_step(Path::new("/nonexistent/x.step")), Err(CadError::File { .. })));
 }
 
+
+
+#[test]
+fn asked_tolerance_is_kept_and_recorded_when_within_the_budget() {
+    let path = data("washer.step");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let (m, rep) = parse_step_with(&text, &path, &StepReadOptions { chordal_tolerance: 1.0, ..Default::default() }).unwrap();
+    assert_eq!(rep.tolerance_raised_for, None);
+    assert_eq!(rep.tessellation_tolerance_um, 1.0);
+    assert_eq!(m.chordal_tolerance, 1.0);
+    assert!(rep.mesh_closed, "{:?}", rep.closedness);
+}

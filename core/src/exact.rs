@@ -20,12 +20,19 @@
 //!    throughout. When no neighbour fits, the rejected smooth neighbours are tried once
 //!    more with a refit of the same kind that includes them, then with the more complex
 //!    kinds in the order plane < sphere < cylinder < cone (all rejected neighbours
-//!    together, then the nearest one alone). A region that turned curved but ends with
-//!    fewer than [`ExactOptions::min_triangles`] triangles is cut back to the plane it
-//!    was before: a few facets of any smooth curve fit *some* cylinder within tolerance,
-//!    which says nothing about the design. Finally the simplest kind that holds the
-//!    final region within tolerance is chosen.
-//! 3. **Trim.** The region's boundary half-edges (the triangles are counter-clockwise
+//!    together, then the nearest one alone; when those give fewer vertices than a cone
+//!    fit needs, 7, the rejected neighbours together with their own smooth neighbours —
+//!    a region seeded on the end strip of a band otherwise has one triangle of the next
+//!    strip to try, 5 vertices, and could never turn into a cylinder). A region that
+//!    turned curved but ends with fewer than [`ExactOptions::min_triangles`] triangles
+//!    is cut back to the plane it was before: a few facets of any smooth curve fit
+//!    *some* cylinder within tolerance, which says nothing about the design. Finally the
+//!    simplest kind that holds the final region within tolerance is chosen.
+//! 3. **Merge.** Growth is greedy and seed-dependent; adjacent regions of the same label
+//!    that share a smooth edge are merged while their union passes the same test a grown
+//!    region's final surface does (the kinds [`ExactOptions::min_triangles`] allows, every
+//!    vertex within tolerance, every normal agreeing), smallest regions first.
+//! 4. **Trim.** The region's boundary half-edges (the triangles are counter-clockwise
 //!    seen from outside) are chained into loops and mapped into the surface's (u, v):
 //!    planes in their placement frame (exact: the parameter plane is isometric), the
 //!    periodic surfaces with u unwrapped along each loop. A loop that winds once around
@@ -38,7 +45,7 @@
 //!    A region whose loops cannot be put into one of these forms keeps the (u, v)
 //!    bounding rectangle of its vertices and is counted in
 //!    [`ExactReport::approximate_trims`].
-//! 4. **Leftovers.** Degenerate triangles (zero area, or collapsed by the weld) have no
+//! 5. **Leftovers.** Degenerate triangles (zero area, or collapsed by the weld) have no
 //!    normal to grow with; each joins an adjacent region whose surface holds its vertices
 //!    within tolerance, and otherwise becomes a face of its own on a plane through it —
 //!    reported as unfitted ([`ExactReport::unfitted_triangles`]). Every non-degenerate
@@ -49,8 +56,9 @@
 //! within the kind (`plane 3`, `cylinder 0`).
 //!
 //! Cost: a few least-squares fits per region (the cylinder and cone fits search axis
-//! directions); the LIGA gear's STL (9088 triangles → 32 cylinders, 1813 planes) takes
-//! about 1.6 s in a release build.
+//! directions); the LIGA gear's STL (9088 triangles → 32 cylinders, 1812 planes, its
+//! native faces) takes about 1.3–2.5 s in a release build (tolerance 10⁻⁴–4.5·10⁻⁴ µm),
+//! of which the merge pass is a few hundredths.
 //!
 //! The output mesh is the welded input with `face_ids` = region index; the model
 //! validates ([`Model::validate`]) and indexes ([`crate::index::ModelIndex`]).
@@ -152,6 +160,9 @@ struct Fitted {
 }
 
 const NONE: u32 = u32::MAX;
+
+/// Most points any curved fit needs ([`fit_kind`]: sphere 5, cylinder 6, cone 7).
+const CURVED_MIN_POINTS: usize = 7;
 
 /// The welded mesh with per-triangle data.
 struct Ctx<'a> {
@@ -283,6 +294,9 @@ pub fn exact_model_from_mesh(
         }
         regions.push((fitted, members));
     }
+
+    // --- merge adjacent regions whose union is one surface (undoes unlucky seeds)
+    merge_regions(&ctx, &mut regions, &mut assigned);
 
     // --- degenerate leftovers: join an adjacent region that holds them, else own plane
     let mut unfitted = 0;
@@ -797,12 +811,14 @@ impl<'c, 'a> Grower<'c, 'a> {
                 self.max_residual(&surf, x.0)
                     .total_cmp(&self.max_residual(&surf, y.0))
             });
-            let attempts: [&[(u32, u32)]; 2] = [&cands, &nearest[..1]];
+            let mut attempts: Vec<Vec<(u32, u32)>> = vec![cands.clone()];
+            if cands.len() > 1 {
+                attempts.push(nearest[..1].to_vec());
+            }
             let mut switched = None;
-            'attempts: for (ai, set) in attempts.iter().enumerate() {
-                if ai == 1 && cands.len() == 1 {
-                    break;
-                }
+            let mut ai = 0;
+            while ai < attempts.len() {
+                let set = &attempts[ai];
                 let mut tri_set: Vec<u32> = members.clone();
                 let mut vset = verts.clone();
                 for &(t, _) in set.iter() {
@@ -815,9 +831,34 @@ impl<'c, 'a> Grower<'c, 'a> {
                 }
                 let pts: Vec<Point3> = vset.iter().map(|&v| ctx.vertices[v as usize]).collect();
                 if let Some(f) = choose_kind(ctx, &kinds, &pts, &vset, &tri_set) {
-                    switched = Some((f, set.to_vec()));
-                    break 'attempts;
+                    switched = Some((f, set.clone()));
+                    break;
                 }
+                // Too few vertices to test every curved kind (a cone needs 7): a region
+                // seeded on the end strip of a band has one neighbour triangle to try,
+                // 5 vertices, and no cylinder could be fitted. Look one triangle further:
+                // the candidates with their own smooth neighbours of the label.
+                if ai == 0 && vset.len() < CURVED_MIN_POINTS {
+                    let mut wider = set.clone();
+                    for &(t, _) in set.iter() {
+                        for &m in &ctx.neighbours[t as usize] {
+                            let mi = m as usize;
+                            if self.tri_mark[mi] != stamp
+                                && assigned[mi] == NONE
+                                && !ctx.degenerate[mi]
+                                && ctx.labels[mi] == label
+                                && ctx.normals[mi].dot(&ctx.normals[t as usize]) >= ctx.cos_angle
+                                && !wider.iter().any(|w| w.0 == m)
+                            {
+                                wider.push((m, t));
+                            }
+                        }
+                    }
+                    if wider.len() > set.len() {
+                        attempts.push(wider);
+                    }
+                }
+                ai += 1;
             }
             match switched {
                 Some((f, set)) => {
@@ -901,6 +942,116 @@ impl<'c, 'a> Grower<'c, 'a> {
             .map(|&v| dist(&f.geom, &self.ctx.vertices[v as usize]))
             .fold(0.0, f64::max)
     }
+}
+
+/// Merges adjacent regions of the same label whose union still fits one surface, until
+/// no pair merges; `regions` is compacted and `assigned` renumbered.
+///
+/// Growth is greedy: a region is grown to the end from one seed, and where it stops
+/// depends on that seed and on the surface fitted so far. Before growth looked ahead
+/// past a lone candidate triangle, a window fillet of the gear seeded on its end strip
+/// stayed a 2-triangle plane beside the cylinder of the rest of the band (which strip
+/// seeds first is decided by rounding noise in areas equal by design). Whatever leaves a
+/// surface in two regions, here the two meet and their union is weighed as growth
+/// weighs a final region ([`choose_kind`] over the kinds
+/// [`ExactOptions::min_triangles`] allows).
+///
+/// Candidates are the region pairs sharing a smooth edge (dihedral within the angle, as
+/// growth requires), smallest region first; a failed pair is not weighed again unless
+/// one of its regions has changed since.
+fn merge_regions(ctx: &Ctx, regions: &mut Vec<(Fitted, Vec<u32>)>, assigned: &mut [u32]) {
+    let mut alive = vec![true; regions.len()];
+    let mut version = vec![0u32; regions.len()];
+    let mut failed: HashSet<(u32, u32, u32, u32)> = HashSet::new();
+    loop {
+        let mut pairs: Vec<(u32, u32)> = Vec::new();
+        let mut seen: HashSet<(u32, u32)> = HashSet::new();
+        for t in 0..ctx.tris.len() {
+            let a = assigned[t];
+            if a == NONE {
+                continue;
+            }
+            for &m in &ctx.neighbours[t] {
+                let b = assigned[m as usize];
+                if b == NONE
+                    || b <= a
+                    || ctx.labels[t] != ctx.labels[m as usize]
+                    || ctx.normals[t].dot(&ctx.normals[m as usize]) < ctx.cos_angle
+                {
+                    continue;
+                }
+                if seen.insert((a, b))
+                    && !failed.contains(&(a, b, version[a as usize], version[b as usize]))
+                {
+                    pairs.push((a, b));
+                }
+            }
+        }
+        if pairs.is_empty() {
+            break;
+        }
+        let size = |r: u32| regions[r as usize].1.len();
+        pairs.sort_by_key(|&(a, b)| (size(a).min(size(b)), size(a).max(size(b)), a, b));
+        let mut touched = vec![false; regions.len()];
+        let mut merged_any = false;
+        for (a, b) in pairs {
+            let (ai, bi) = (a as usize, b as usize);
+            if touched[ai] || touched[bi] || !alive[ai] || !alive[bi] {
+                continue;
+            }
+            let mut members = regions[ai].1.clone();
+            members.extend_from_slice(&regions[bi].1);
+            let verts = region_vertices(ctx, &members);
+            let pts: Vec<Point3> = verts.iter().map(|&v| ctx.vertices[v as usize]).collect();
+            let kinds: Vec<Kind> = KINDS
+                .iter()
+                .copied()
+                .filter(|&k| k == Kind::Plane || members.len() >= ctx.opts.min_triangles)
+                .collect();
+            match choose_kind(ctx, &kinds, &pts, &verts, &members) {
+                Some(f) => {
+                    // The larger region keeps its index.
+                    let (keep, gone) = if regions[ai].1.len() >= regions[bi].1.len() {
+                        (ai, bi)
+                    } else {
+                        (bi, ai)
+                    };
+                    for &t in &regions[gone].1 {
+                        assigned[t as usize] = keep as u32;
+                    }
+                    let gone_members = std::mem::take(&mut regions[gone].1);
+                    regions[keep].1.extend(gone_members);
+                    regions[keep].0 = f;
+                    alive[gone] = false;
+                    version[keep] += 1;
+                    touched[ai] = true;
+                    touched[bi] = true;
+                    merged_any = true;
+                }
+                None => {
+                    failed.insert((a, b, version[ai], version[bi]));
+                }
+            }
+        }
+        if !merged_any {
+            break;
+        }
+    }
+    // Compact.
+    let mut new_id = vec![NONE; regions.len()];
+    let mut kept = Vec::with_capacity(regions.len());
+    for (i, r) in std::mem::take(regions).into_iter().enumerate() {
+        if alive[i] {
+            new_id[i] = kept.len() as u32;
+            kept.push(r);
+        }
+    }
+    for a in assigned.iter_mut() {
+        if *a != NONE {
+            *a = new_id[*a as usize];
+        }
+    }
+    *regions = kept;
 }
 
 /// A plane face for a degenerate triangle: through its first vertex, normal to its
@@ -1192,5 +1343,101 @@ fn wrap(a: f64) -> f64 {
         w - TAU
     } else {
         w
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The gear's window fillet in small: wall A (2 triangles, along +x to the origin),
+    /// `n` strips of a 10 µm quarter cylinder about (0, 10), wall B (2 triangles, up +y),
+    /// all 150 µm tall, counter-clockwise seen from outside (convex corner).
+    fn fillet(n: usize) -> (Vec<Point3>, Vec<[u32; 3]>) {
+        let r = 10.0;
+        let mut path = vec![Point3::new(-100.0, 0.0, 0.0)];
+        for i in 0..=n {
+            let th = FRAC_PI_2 * i as f64 / n as f64;
+            path.push(Point3::new(r * th.sin(), r - r * th.cos(), 0.0));
+        }
+        path.push(Point3::new(r, r + 100.0, 0.0));
+        let mut v = Vec::new();
+        for p in &path {
+            v.push(*p);
+            v.push(p + Vector3::new(0.0, 0.0, 150.0));
+        }
+        let mut t = Vec::new();
+        for i in 0..path.len() as u32 - 1 {
+            let (a, b, c, d) = (2 * i, 2 * i + 2, 2 * i + 3, 2 * i + 1);
+            t.push([a, b, c]);
+            t.push([a, c, d]);
+        }
+        (v, t)
+    }
+
+    fn region(ctx: &Ctx, kinds: &[Kind], members: Vec<u32>) -> (Fitted, Vec<u32>) {
+        let verts = region_vertices(ctx, &members);
+        let pts: Vec<Point3> = verts.iter().map(|&v| ctx.vertices[v as usize]).collect();
+        let f = choose_kind(ctx, kinds, &pts, &verts, &members).expect("the part fits its surface");
+        (f, members)
+    }
+
+    /// What growth used to leave on the gear: the fillet's end strip as a plane of its
+    /// own next to the rest of the band as a cylinder. The merge pass joins the two (their
+    /// union is the cylinder, every vertex within tolerance) and leaves the walls alone
+    /// (a wall and the tangent band are no one surface).
+    #[test]
+    fn merge_joins_a_split_cylinder_band_and_nothing_else() {
+        let n = 9;
+        let (v, t) = fillet(n);
+        let nt = t.len() as u32;
+        let opts = ExactOptions {
+            tolerance: 1e-4,
+            ..Default::default()
+        };
+        let ctx = Ctx::new(v, t, vec![Some(0); nt as usize], &opts);
+        // The band as growth leaves it when seeded on its end strip: two 2-triangle planes
+        // at one end, the cylinder, a 2-triangle plane at the other.
+        let split = |ctx: &Ctx| {
+            let regions = vec![
+                region(ctx, &[Kind::Plane], vec![0, 1]),
+                region(ctx, &[Kind::Plane], vec![2, 3]),
+                region(ctx, &[Kind::Cylinder], (4..nt - 2).collect()),
+                region(ctx, &[Kind::Plane], vec![nt - 2, nt - 1]),
+            ];
+            let assigned: Vec<u32> = (0..nt)
+                .map(|t| match t {
+                    0 | 1 => 0,
+                    2 | 3 => 1,
+                    _ if t >= nt - 2 => 3,
+                    _ => 2,
+                })
+                .collect();
+            (regions, assigned)
+        };
+        let (mut regions, mut assigned) = split(&ctx);
+        merge_regions(&ctx, &mut regions, &mut assigned);
+        assert_eq!(regions.len(), 3);
+        let kinds: Vec<Kind> = regions.iter().map(|r| r.0.kind).collect();
+        assert_eq!(kinds, [Kind::Plane, Kind::Cylinder, Kind::Plane]);
+        let mut band = regions[1].1.clone();
+        band.sort();
+        assert_eq!(band, (2..nt - 2).collect::<Vec<_>>());
+        for (t, &a) in assigned.iter().enumerate() {
+            assert!(regions[a as usize].1.contains(&(t as u32)));
+        }
+        match &regions[1].0.geom {
+            // Vertices on the circle to f64 rounding: the radius to far better than 1e-6.
+            SurfaceGeometry::Cylinder(c) => assert!((c.radius - 10.0).abs() < 1e-6, "{}", c.radius),
+            g => panic!("{g:?}"),
+        }
+        // Different labels never merge.
+        let mut labels = vec![Some(0); nt as usize];
+        labels[2] = Some(1);
+        labels[3] = Some(1);
+        let ctx = Ctx::new(ctx.vertices.clone(), ctx.tris.clone(), labels, &opts);
+        let (mut regions, mut assigned2) = split(&ctx);
+        merge_regions(&ctx, &mut regions, &mut assigned2);
+        assert_eq!(regions.len(), 4);
     }
 }

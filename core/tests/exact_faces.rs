@@ -636,11 +636,13 @@ fn curved_faces_below_min_triangles_stay_planar() {
     };
     let (model, report) = run(&mesh, &opts);
     assert_eq!(report.faces_by_kind.keys().collect::<Vec<_>>(), ["plane"]);
-    // 64 facet columns (3 coplanar quads each). Two adjacent columns fit one plane: their
-    // three vertex lines are R(1 − cos 2π/64) = 0.48 µm off a chord plane, ±0.24 µm off
-    // the least-squares one; three do not (1.08 µm, ±0.54 µm). So 32 to 64 wall planes.
+    // 64 facet columns (3 coplanar quads each), 5.625° apart. The vertex lines of k
+    // adjacent columns span R(cos(θ_in) − cos(θ_out)) across the plane midway between:
+    // two columns 100(1 − cos 5.625°) = 0.48 µm (±0.24), three 100(cos 2.8125° −
+    // cos 8.4375°) = 0.96 µm (±0.48, still within 0.5), four 100(1 − cos 11.25°) = 1.92 µm
+    // (±0.96). So at most three columns per plane: 22 (⌈64/3⌉) to 64 wall planes.
     assert!(
-        (2 + 32..=2 + 64).contains(&report.faces),
+        (2 + 22..=2 + 64).contains(&report.faces),
         "{} faces",
         report.faces
     );

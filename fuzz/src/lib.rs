@@ -34,6 +34,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod abort;
 pub mod alloc;
 pub mod mutate;
 pub mod targets;
@@ -232,6 +233,7 @@ pub fn fuzz_target(target: &mut targets::Target, cfg: &Config) -> Result<Summary
     let out_dir = cfg.out_dir.join(&cfg.target);
     let _ = std::fs::create_dir_all(&out_dir);
     alloc::set_emergency_path(out_dir.join("bigalloc-current"));
+    abort::install(&out_dir.join("abort-current"));
 
     // Watchdog: saves the input and ends the process on an endless execution.
     let current = Arc::new(Mutex::new(Vec::<u8>::new()));
@@ -340,6 +342,7 @@ pub fn fuzz_target(target: &mut targets::Target, cfg: &Config) -> Result<Summary
             c.clear();
             c.extend_from_slice(&input);
         }
+        abort::set_input(&input);
         let limit = 64 * input.len() + target.alloc_floor;
         started_ns.store(t0.elapsed().as_nanos() as u64 + 1, Relaxed);
         let start = Instant::now();

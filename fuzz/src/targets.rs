@@ -55,6 +55,16 @@ impl Target {
     }
 }
 
+/// Chordal tolerance (µm) at which the `step` target tessellates what it imports.
+#[cfg(feature = "step")]
+pub const STEP_FUZZ_TOLERANCE_UM: f64 = 1.0;
+/// Triangle budget of the `step` target's tessellation: 10⁵, a tenth of the import's
+/// default, so that a valid mutant describing a large part (a 2 KB sphere of radius
+/// 256 mm) meshes in a fraction of a second instead of the 5–7 s and 120 MiB that 10⁶
+/// triangles take; the budget search itself runs as in the import.
+#[cfg(feature = "step")]
+pub const STEP_FUZZ_TRIANGLE_BUDGET: f64 = 1.0e5;
+
 /// Every target name.
 pub const NAMES: &[&str] = &[
     "ply",
@@ -858,7 +868,16 @@ pub fn make(name: &str) -> Option<Target> {
                 alloc_floor: 64 << 20,
                 run: Box::new(|d| {
                     let text = String::from_utf8_lossy(d);
-                    mesometry_cad::step::parse_step(&text, Path::new("fuzz.step"))
+                    // The parser, the entity checks, the conversion to exact surfaces and
+                    // the tessellation all run; the tessellation at 1 µm instead of the
+                    // import's 0.05 µm, which only sets how many triangles a valid
+                    // surface gets (the valid 2 KB sphere: 156k triangles and 1 s at
+                    // 0.05 µm), so that the campaign reaches 10⁶ executions.
+                    let opts = mesometry_cad::step::StepReadOptions {
+                        chordal_tolerance: STEP_FUZZ_TOLERANCE_UM,
+                        triangle_budget: STEP_FUZZ_TRIANGLE_BUDGET,
+                    };
+                    mesometry_cad::step::parse_step_with(&text, Path::new("fuzz.step"), &opts)
                         .map(|(m, _)| format!("{} faces", m.faces.len()))
                         .map_err(err)
                 }),

@@ -62,16 +62,15 @@ fn every_parser_survives_a_seeded_smoke_run() {
     assert!(ran >= 13);
 }
 
-/// STEP import (truck-stepio, then tessellation of the exact faces) is slow — tens of
-/// executions a second — so it gets a short run of its own, with a 10 s timeout: a valid
-/// 2 KB sphere takes 1–2 s to tessellate at the 0.05 µm chordal tolerance (up to 4 s on
-/// a loaded machine).
+/// STEP import (truck-stepio, the structure checks, then tessellation of the exact faces
+/// at the target's 1 µm) runs ~500 executions a second, slower than the other parsers, so
+/// it gets a run of its own with a generous 10 s timeout for a loaded machine.
 #[cfg(feature = "step")]
 #[test]
 fn step_import_survives_a_seeded_smoke_run() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
-    let runs = 40;
+    let runs = 400;
     let s = fuzz(&Config {
         timeout: Duration::from_secs(10),
         ..config("step", runs, out.path())
@@ -192,4 +191,34 @@ fn a_tiff_tag_claiming_more_values_than_the_file_holds_is_refused_without_alloca
         "largest allocation {} bytes",
         stats.max_single
     );
+}
+
+/// An input that aborts the process (a stack overflow, `abort()` in native code) is
+/// beyond `catch_unwind`: the `SIGABRT` handler writes it to `abort-current` before the
+/// process dies. The test runs itself as a child whose parser aborts on inputs starting
+/// with "A", and checks the file the child left.
+#[cfg(unix)]
+#[test]
+fn an_aborting_input_is_written_out_before_the_process_dies() {
+    const CHILD: &str = "MESOMETRY_FUZZ_ABORT_CHILD";
+    if let Ok(dir) = std::env::var(CHILD) {
+        let mut t = Target::custom("aborts", vec![b"fine".to_vec(), b"Abort here".to_vec()], |d| {
+            if d.first() == Some(&b'A') {
+                std::process::abort();
+            }
+            Ok(String::new())
+        });
+        let _ = fuzz_target(&mut t, &config("aborts", 10, Path::new(&dir)));
+        unreachable!("the second seed aborts");
+    }
+    let out = tempfile::tempdir().unwrap();
+    let status = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "an_aborting_input_is_written_out_before_the_process_dies", "--nocapture", "--test-threads=1"])
+        .env(CHILD, out.path())
+        .status()
+        .unwrap();
+    use std::os::unix::process::ExitStatusExt;
+    assert_eq!(status.signal(), Some(libc::SIGABRT), "{status:?}");
+    let saved = std::fs::read(out.path().join("aborts/abort-current")).expect("abort-current written");
+    assert_eq!(saved, b"Abort here");
 }

@@ -269,6 +269,7 @@ pub fn compare_cloud(
                 rotation_urad: reg.rotation_sigma_urad,
                 translation_um: reg.translation_sigma_um,
             },
+            held_dofs: reg.held_dofs.clone(),
             seconds: a.coarse_seconds + a.fine_seconds,
         },
         deviation,

@@ -76,8 +76,17 @@ pub fn align(
     };
     let coarse_seconds = if init == Init::Auto { t0.elapsed().as_secs_f64() } else { 0.0 };
     let t1 = Instant::now();
-    let opts = RegisterOptions { max_correspondence_distance: max_distance, ..Default::default() };
+    // A symmetric model (a ball, a lone cylinder) leaves motions undetermined: hold them
+    // at the start and say so, rather than refuse a scan that is measurable.
+    let opts = RegisterOptions { max_correspondence_distance: max_distance, hold_unconstrained: true, ..Default::default() };
     let registration = register(&cloud.points, index, &initial, &opts)?;
+    if !registration.held_dofs.is_empty() {
+        eprintln!(
+            "note: {} not determined by '{}' (its shape is symmetric): held at the initial pose; they move no point off the surfaces",
+            registration.held_dofs.join(", "),
+            model.name
+        );
+    }
     Ok(Aligned { registration, coarse_seconds, fine_seconds: t1.elapsed().as_secs_f64() })
 }
 
@@ -95,6 +104,7 @@ pub fn registration_json(r: &Registration, seconds: f64) -> serde_json::Value {
             "rotation_urad": r.rotation_sigma_urad,
             "translation_um": r.translation_sigma_um,
         },
+        "held_dofs": r.held_dofs,
         "seconds": seconds,
     })
 }

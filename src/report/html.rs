@@ -314,6 +314,14 @@ pub fn page(
         num(u.translation_um[1]),
         num(u.translation_um[2])
     );
+    if !reg.held_dofs.is_empty() {
+        let _ = writeln!(
+            o,
+            "<p>Held at the initial pose ({}): the model's shape does not determine them, and they move no point \
+             off its surfaces.</p>",
+            escape(&reg.held_dofs.join(", "))
+        );
+    }
 
     // Per feature.
     o += "<h2>Deviation per feature</h2>\n";

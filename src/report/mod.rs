@@ -77,8 +77,14 @@ pub struct RegistrationSummary {
     pub points: usize,
     /// Points kept as inliers by the robust weights.
     pub inliers: usize,
-    /// Standard uncertainties of the transform.
+    /// Standard uncertainties of the transform (not a number — `null` — for a held
+    /// degree of freedom).
     pub uncertainty: TransformUncertainty,
+    /// Degrees of freedom the model's shape leaves undetermined (a sphere's rotations, a
+    /// lone cylinder's turn about and slide along its axis), held at the initial pose;
+    /// they move no point off the surfaces, so the deviations do not depend on them.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub held_dofs: Vec<String>,
     /// Wall time of the registration (s).
     pub seconds: f64,
 }

@@ -103,6 +103,7 @@ fn report_for(model: &Model, corr: &[Option<Correspondence>]) -> CompareReport {
             points: corr.len(),
             inliers: corr.len() - 4,
             uncertainty: TransformUncertainty { rotation_urad: [1.0, 2.0, 3.0], translation_um: [0.01, 0.02, 0.03] },
+            held_dofs: Vec::new(),
             seconds: 0.125,
         },
         deviation: summarize(model, corr, None),

@@ -164,6 +164,14 @@ pub struct RegisterOptions {
     /// the step tolerance (or 5 % of the robust scale) since the last one, and is always
     /// made before convergence is accepted after such a move.
     pub reassign_every: usize,
+    /// What to do when the data leave a motion of the pose undetermined — a sphere's
+    /// rotations about its centre, a single cylinder's rotation about and slide along its
+    /// axis: `false` (the default) fails with [`CoreError::Unconstrained`]; `true` holds
+    /// those motions at the initial pose (Gauss–Newton steps and the covariance are taken
+    /// on the determined subspace, the minimum-norm solution) and names them in
+    /// [`Registration::held_dofs`]. The deviations do not depend on a held motion: it
+    /// moves no point off the surfaces.
+    pub hold_unconstrained: bool,
 }
 
 impl Default for RegisterOptions {
@@ -182,6 +190,7 @@ impl Default for RegisterOptions {
             locked: [false; 6],
             weights: None,
             reassign_every: 2,
+            hold_unconstrained: false,
         }
     }
 }
@@ -218,6 +227,14 @@ pub struct Registration {
     /// Per input point: the face it was last assigned to (`None` when no face lies within
     /// the correspondence distance).
     pub faces: Vec<Option<u32>>,
+    /// Degrees of freedom the data left undetermined, held at the initial pose (only with
+    /// [`RegisterOptions::hold_unconstrained`]; empty otherwise), named as in
+    /// [`CoreError::Unconstrained`]: the parameters with a large share in a motion that
+    /// changes no distance, in the covariance's coordinates. Their entries in
+    /// `rotation_sigma_urad` / `translation_sigma_um` are NaN (not estimated); the
+    /// covariance is the pseudo-inverse on the determined subspace, zero along the held
+    /// motions.
+    pub held_dofs: Vec<String>,
 }
 
 /// The Jacobian row of the signed distance of `q` (model frame) to its correspondence `c`
@@ -749,6 +766,11 @@ fn displacement(d: &Vector6<f64>, x: &Vector6<f64>, t: &Vector3, reach: f64) -> 
 struct Scaled {
     c: Matrix6<f64>,
     d: Vector6<f64>,
+    /// With held motions: the eigen-decomposition of `c` and which eigenvectors span the
+    /// undetermined subspace (solves then skip them).
+    held: Option<(SymmetricEigen<f64, nalgebra::U6>, [bool; 6])>,
+    /// The undetermined parameters, in [`DOF_NAMES`] order (empty unless held).
+    held_dofs: Vec<usize>,
 }
 
 /// Scales the free block of `a` and checks that it is positive definite well above
@@ -756,7 +778,7 @@ struct Scaled {
 ///
 /// `lever` (µm) makes rotation and translation columns commensurable for the zero-column
 /// test: a rotation of ε rad moves the cloud by up to ε·lever µm.
-fn scale_and_check(a: &Matrix6<f64>, free: &[bool; 6], lever: f64) -> Result<Scaled, CoreError> {
+fn scale_and_check(a: &Matrix6<f64>, free: &[bool; 6], lever: f64, hold: bool) -> Result<Scaled, CoreError> {
     let unit = |j: usize| if j < 3 { lever.max(1.0) } else { 1.0 };
     let max_diag = (0..6).filter(|&j| free[j]).map(|j| a[(j, j)] / (unit(j) * unit(j))).fold(0.0, f64::max);
     let mut dofs: Vec<usize> = Vec::new();
@@ -781,13 +803,17 @@ fn scale_and_check(a: &Matrix6<f64>, free: &[bool; 6], lever: f64) -> Result<Sca
             }
         }
     }
-    if dofs.is_empty() {
+    // A zero column (d = 0) already gets a zero step and zero variance; when held, the
+    // eigen test below runs on the rest.
+    if dofs.is_empty() || hold {
         let eig = SymmetricEigen::new(c);
+        let mut null = [false; 6];
         // Relative to the unit diagonal: an eigenvalue of 1e-11 means a combination of
         // parameters whose variance is 1e11 times that of a single well-fixed one — a
         // degeneracy of the geometry, not of noise.
         for k in 0..6 {
             if eig.eigenvalues[k] < 1e-11 {
+                null[k] = true;
                 let v = eig.eigenvectors.column(k);
                 for j in 0..6 {
                     if free[j] && v[j].abs() > 0.2 && !dofs.contains(&j) {
@@ -796,12 +822,26 @@ fn scale_and_check(a: &Matrix6<f64>, free: &[bool; 6], lever: f64) -> Result<Sca
                 }
             }
         }
+        dofs.sort_unstable();
+        if hold {
+            let held = null.iter().any(|&b| b).then_some((eig, null));
+            return Ok(Scaled { c, d, held, held_dofs: dofs });
+        }
     }
     if !dofs.is_empty() {
-        dofs.sort_unstable();
         return Err(CoreError::Unconstrained { dofs: dofs.iter().map(|&j| DOF_NAMES[j].to_string()).collect() });
     }
-    Ok(Scaled { c, d })
+    Ok(Scaled { c, d, held: None, held_dofs: Vec::new() })
+}
+
+/// `(C + λI)⁻¹·rhs` on the determined subspace of a [`Scaled`] with held motions.
+fn solve_determined(eig: &SymmetricEigen<f64, nalgebra::U6>, null: &[bool; 6], rhs: &Vector6<f64>, lambda: f64) -> Vector6<f64> {
+    let mut y = Vector6::zeros();
+    for k in (0..6).filter(|&k| !null[k]) {
+        let v = eig.eigenvectors.column(k);
+        y += v * (v.dot(rhs) / (eig.eigenvalues[k] + lambda));
+    }
+    y
 }
 
 /// Solves `(A + λ·diag A)·δ = −b` on the free parameters (Marquardt scaling).
@@ -814,7 +854,10 @@ fn lm_step(sc: &Scaled, b: &Vector6<f64>, free: &[bool; 6], lambda: f64) -> Opti
             rhs[j] = -sc.d[j] * b[j];
         }
     }
-    let y = Cholesky::new(m)?.solve(&rhs);
+    let y = match &sc.held {
+        None => Cholesky::new(m)?.solve(&rhs),
+        Some((eig, null)) => solve_determined(eig, null, &rhs, lambda),
+    };
     let mut d = Vector6::zeros();
     for j in 0..6 {
         if free[j] {
@@ -826,7 +869,12 @@ fn lm_step(sc: &Scaled, b: &Vector6<f64>, free: &[bool; 6], lambda: f64) -> Opti
 
 /// `A⁻¹` on the free block (zeros elsewhere) from its scaled form.
 fn free_inverse(sc: &Scaled, free: &[bool; 6]) -> Option<Matrix6<f64>> {
-    let ci = Cholesky::new(sc.c)?.inverse();
+    let ci = match &sc.held {
+        None => Cholesky::new(sc.c)?.inverse(),
+        Some((eig, null)) => Matrix6::from_fn(|i, j| {
+            (0..6).filter(|&k| !null[k]).map(|k| eig.eigenvectors[(i, k)] * eig.eigenvectors[(j, k)] / eig.eigenvalues[k]).sum()
+        }),
+    };
     let mut m = Matrix6::zeros();
     for i in 0..6 {
         for j in 0..6 {
@@ -1142,11 +1190,27 @@ fn solve(
             let mx = increment_to_x(&x, &t);
             let ax = mx.transpose() * acc.matrix() * mx;
             let bx = mx.transpose() * Vector6::from_row_slice(&acc.b);
-            let sc = scale_and_check(&ax, &free, lever)?;
+            let sc = scale_and_check(&ax, &free, lever, opts.hold_unconstrained)?;
+            // Held motions are projected out in the increment coordinates (about the model
+            // origin), where a symmetry's motion does not depend on the pose — a sphere
+            // centred at the origin: pure rotations, so the rotation stays exactly at the
+            // start; in X-space it mixes rotation and translation by the current t and a
+            // minimum-norm step there would let the held rotation creep (measured 5e-7 rad).
+            let inc = match (&sc.held, n_free) {
+                (Some(_), 6) => match mx.try_inverse() {
+                    Some(minv) => Some((scale_and_check(&acc.matrix(), &free, acc.reach.max(lever), true)?, minv)),
+                    None => None,
+                },
+                _ => None,
+            };
+            let b_inc = Vector6::from_row_slice(&acc.b);
+            let step_at = |lambda: f64| match &inc {
+                Some((sci, minv)) => lm_step(sci, &b_inc, &free, lambda).map(|d| minv * d),
+                None => lm_step(&sc, &bx, &free, lambda),
+            };
             iterations += 1;
             phase_iters += 1;
-            let gn = lm_step(&sc, &bx, &free, 0.0)
-                .ok_or_else(|| CoreError::Unconstrained { dofs: free_names(&free) })?;
+            let gn = step_at(0.0).ok_or_else(|| CoreError::Unconstrained { dofs: free_names(&free) })?;
             // Margin for the pose's change during the step (reach is at the current one).
             let reach = acc.reach * 1.01 + 1.0;
             let step = displacement(&gn, &x, &t, reach);
@@ -1192,7 +1256,7 @@ fn solve(
             // Levenberg–Marquardt: shrink the step until the cost (same weights, same faces)
             // decreases.
             loop {
-                let d = match lm_step(&sc, &bx, &free, lambda) {
+                let d = match step_at(lambda) {
                     Some(d) => d,
                     None => break 'phases,
                 };
@@ -1233,23 +1297,27 @@ fn solve(
     let inliers = inlier.iter().filter(|&&b| b).count();
     let redundancy = acc.n.saturating_sub(n_free);
     let sigma0 = if redundancy > 0 { (acc.wss / redundancy as f64).sqrt() } else { 0.0 };
+    let mut held_dofs: Vec<usize> = Vec::new();
     let covariance = if n_free == 0 {
         Matrix6::zeros()
     } else {
         let a_inc = acc.matrix();
+        let hold = opts.hold_unconstrained;
         let cov_inc = if n_free == 6 {
-            let sc = scale_and_check(&a_inc, &free, lever)?;
+            let sc = scale_and_check(&a_inc, &free, lever, hold)?;
+            held_dofs = sc.held_dofs.clone();
             free_inverse(&sc, &free).ok_or_else(|| CoreError::Unconstrained { dofs: free_names(&free) })?
         } else {
             let mx = increment_to_x(&x, &t);
             let ax = mx.transpose() * a_inc * mx;
-            let sc = scale_and_check(&ax, &free, lever)?;
+            let sc = scale_and_check(&ax, &free, lever, hold)?;
+            held_dofs = sc.held_dofs.clone();
             let cx = free_inverse(&sc, &free).ok_or_else(|| CoreError::Unconstrained { dofs: free_names(&free) })?;
             mx * cx * mx.transpose()
         };
         cov_inc * (sigma0 * sigma0)
     };
-    let sd = |j: usize| covariance[(j, j)].max(0.0).sqrt();
+    let sd = |j: usize| if held_dofs.contains(&j) { f64::NAN } else { covariance[(j, j)].max(0.0).sqrt() };
     let rms = if acc.n > 0 { (acc.ss / acc.n as f64).sqrt() } else { 0.0 };
     let reg = Registration {
         transform: Isometry3::from_parts(Translation3::from(t), rq),
@@ -1264,6 +1332,7 @@ fn solve(
         sigma0,
         inlier,
         faces,
+        held_dofs: held_dofs.iter().map(|&j| DOF_NAMES[j].to_string()).collect(),
     };
     let final_scale = pop.and_then(|p| p.scale).map_or(scale, |v| v.max(scale_floor));
     Ok((reg, final_scale))
@@ -1291,6 +1360,106 @@ mod tests {
                 let rm = UnitQuaternion::from_scaled_axis(th - e) * r.inverse();
                 let fd = (rp.scaled_axis() - rm.scaled_axis()) / (2.0 * h);
                 assert!((fd - jl.column(k)).norm() < 1e-8, "θ {th:?} k {k}: {fd:?} vs {:?}", jl.column(k));
+            }
+        }
+    }
+
+    /// A sphere of radius 50 µm about `c`, or (with `axis`) an infinite cylinder of radius
+    /// 50 µm along z through `c`: one face, the exact signed distance.
+    struct Round {
+        c: Point3,
+        cylinder: bool,
+    }
+    impl ClosestFace for Round {
+        fn closest(&self, p: &Point3, _max: f64) -> Option<Correspondence> {
+            Some(self.project_onto_face(0, p))
+        }
+        fn project_onto_face(&self, _f: u32, p: &Point3) -> Correspondence {
+            let mut v = p - self.c;
+            if self.cylinder {
+                v.z = 0.0;
+            }
+            let n = v / v.norm();
+            Correspondence {
+                face: 0,
+                foot_point: p - n * (v.norm() - 50.0),
+                normal: n,
+                signed_distance: v.norm() - 50.0,
+                uv: [0.0; 2],
+                on_boundary: false,
+            }
+        }
+        fn face_count(&self) -> usize {
+            1
+        }
+    }
+
+    /// Points on a sphere (or a cylinder's 0 ≤ z < 40 band) about `c`, a golden-angle spiral.
+    fn round_points(c: &Point3, cylinder: bool) -> Vec<Point3> {
+        (0..2000)
+            .map(|i| {
+                let f = (i as f64 + 0.5) / 2000.0;
+                let phi = i as f64 * 2.399_963_229_728_653;
+                if cylinder {
+                    c + Vector3::new(50.0 * phi.cos(), 50.0 * phi.sin(), 40.0 * f)
+                } else {
+                    let z = 1.0 - 2.0 * f;
+                    let r = (1.0 - z * z).sqrt();
+                    c + Vector3::new(r * phi.cos(), r * phi.sin(), z) * 50.0
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn motions_a_sphere_or_cylinder_leaves_free_are_refused_or_held() {
+        let truth = Isometry3::from_parts(
+            Translation3::new(3.0, -2.0, 1.5),
+            UnitQuaternion::from_euler_angles(0.02, -0.01, 0.03),
+        );
+        let hold = RegisterOptions { hold_unconstrained: true, ..Default::default() };
+        for (c, cylinder, names) in [
+            (Point3::origin(), false, vec!["rx", "ry", "rz"]),
+            (Point3::origin(), true, vec!["rz", "tz"]),
+            (Point3::new(40.0, -25.0, 10.0), false, vec![]),
+        ] {
+            let model = Round { c, cylinder };
+            let cloud: Vec<Point3> = round_points(&c, cylinder).iter().map(|p| truth.inverse_transform_point(p)).collect();
+            // By default the undetermined motions are an error naming them.
+            match register(&cloud, &model, &Isometry3::identity(), &Default::default()) {
+                Err(CoreError::Unconstrained { dofs }) if !names.is_empty() => assert_eq!(dofs, names),
+                Err(CoreError::Unconstrained { .. }) => {}
+                other => panic!("expected Unconstrained, got {other:?}"),
+            }
+            let reg = register(&cloud, &model, &Isometry3::identity(), &hold).unwrap();
+            assert!(reg.converged);
+            // Exact data: every point back on the surface, to rounding.
+            assert!(reg.rms < 1e-9, "rms {}", reg.rms);
+            // The determined part of the pose is the truth's: the centre (sphere) or the
+            // axis (cylinder) of the cloud lands on the model's.
+            let centre = reg.transform * truth.inverse_transform_point(&c);
+            let off = centre - c;
+            let off = if cylinder { Vector3::new(off.x, off.y, 0.0) } else { off };
+            assert!(off.norm() < 1e-9, "centre off by {off:?}");
+            if cylinder {
+                let axis = reg.transform.rotation * truth.inverse().rotation * Vector3::z();
+                assert!((axis - Vector3::z()).norm() < 1e-12, "axis {axis:?}");
+            }
+            // The held motions are named (about the model origin: pure rotations for a
+            // sphere centred there; rotation and slide for the cylinder along z through it)
+            // and their σ is not a number; the determined ones get a finite σ.
+            if !names.is_empty() {
+                assert_eq!(reg.held_dofs, names);
+                for j in 0..6 {
+                    let sd = if j < 3 { reg.rotation_sigma_urad[j] } else { reg.translation_sigma_um[j - 3] };
+                    assert_eq!(sd.is_nan(), names.contains(&DOF_NAMES[j]), "{} σ {sd}", DOF_NAMES[j]);
+                }
+            } else {
+                assert!(!reg.held_dofs.is_empty());
+            }
+            // The held motion stays at the start: the rotation is not wandering off.
+            if !cylinder && c == Point3::origin() {
+                assert!(reg.transform.rotation.angle() < 1e-9, "held rotation moved: {}", reg.transform.rotation.angle());
             }
         }
     }
