@@ -23,7 +23,8 @@
 //! (the worst deviation), not necessarily that of the largest region.
 //!
 //! Options (`--plugin-option defects.KEY=VALUE`): `tolerance` (µm), `max_distance` (µm,
-//! default 50), `link` (µm), `min_points` (default 10); see [`surface::DefectOptions`].
+//! default 50), `link` (µm), `min_points` (default 10), `reference` (`nominal`, the default, or
+//! `feature`: deviations from each feature's as-built surface); see [`surface::DefectOptions`].
 //!
 //! # Example
 //! ```
@@ -65,7 +66,7 @@ pub mod voids;
 use mesometry_core::analysis::{
     AnalysisContext, AnalysisError, FeatureAnalysis, Figure, ReportRow, ReportSection,
 };
-use surface::{find_surface_defects, DefectOptions, SurfaceDefects, ToleranceSource};
+use surface::{find_surface_defects, DefectOptions, DefectReference, SurfaceDefects, ToleranceSource};
 use voids::{locate_voids, VoidFinding};
 
 /// Point type (µm).
@@ -300,6 +301,19 @@ fn surface_rows(section: &mut ReportSection, s: &SurfaceDefects, u_surface: f64)
          inside their face, registration outliers included.",
         s.max_distance_um, s.beyond_max_distance
     ));
+    match s.reference {
+        DefectReference::Nominal => section.notes.push("Deviations from the nominal surfaces (reference=nominal).".into()),
+        DefectReference::Feature => {
+            let listed: Vec<String> =
+                s.offsets_um.iter().take(6).map(|(f, m)| format!("{f} {m:+.2} µm")).collect();
+            section.notes.push(format!(
+                "Deviations from each feature's as-built surface: its median deviation taken off, so a whole feature \
+                 off nominal (a size or position deviation) is not a defect (reference=nominal to measure from the \
+                 nominal). Largest offsets: {}.",
+                if listed.is_empty() { "none".to_string() } else { listed.join(", ") }
+            ));
+        }
+    }
     match s.link_um {
         Some(l) => {
             let how = match (s.spacing_um, s.nearest_neighbour_um) {

@@ -17,6 +17,22 @@
 //! where the deviation map is quantised) keeps very smooth scans from flagging sub-voxel
 //! form error as defects.
 //!
+//! # Deviation from what
+//! By default (`reference=nominal`) a point's deviation is its signed distance to the
+//! nominal surface. With `reference=feature` it is measured from its *feature's*
+//! as-built surface instead: the signed distance minus the feature's median distance (over the
+//! registration's inliers inside their faces; faces without a feature label are taken one
+//! by one; groups of fewer than 20 such points keep 0). A whole feature standing off
+//! nominal — a part 11 µm thicker than drawn, an addendum circle 2.5 µm small, a hub
+//! 1.4 µm large — is a size or position deviation, which the per-feature statistics and
+//! the gear tables report; a defect is what stands out of its own surface. The median is
+//! robust: a defect covering less than half of its feature does not move it. (Not the
+//! default: on a block-face scan the noise estimate then drops to the voxel quantisation
+//! of a face's own form, which the default tolerance floor turns into regions — on the
+//! demo gear 110 regions instead of 73. Give a `tolerance` with it.) The noise σ̂, the
+//! classification, and a region's mean and peak all use the chosen deviation; the
+//! particle cut (`max_distance`) uses the plain distance to the nominal.
+//!
 //! # Regions
 //! Two defective points of the same sign are neighbours when they are at most the linking
 //! radius apart (3-D distance of the measured points); regions are the connected
@@ -87,7 +103,24 @@ pub struct DefectOptions {
     pub link_um: Option<f64>,
     /// `min_points`: regions of fewer points are noise, default 10.
     pub min_points: usize,
+    /// `reference`: what deviations are measured from (module documentation), default
+    /// [`DefectReference::Nominal`].
+    pub reference: DefectReference,
 }
+
+/// What a surface defect's deviation is measured from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DefectReference {
+    /// The feature's as-built surface: the nominal shifted by the feature's median
+    /// deviation (`reference=feature`).
+    Feature,
+    /// The nominal surfaces (`reference=nominal`).
+    Nominal,
+}
+
+/// Fewest inlier points a feature needs for its median offset to be used.
+pub const MIN_OFFSET_POINTS: usize = 20;
 
 impl Default for DefectOptions {
     fn default() -> Self {
@@ -96,6 +129,7 @@ impl Default for DefectOptions {
             max_distance_um: 50.0,
             link_um: None,
             min_points: 10,
+            reference: DefectReference::Nominal,
         }
     }
 }
@@ -138,6 +172,13 @@ impl DefectOptions {
                 });
             }
             o.min_points = n;
+        }
+        if let Some(r) = ctx.options.get("reference") {
+            o.reference = match r.as_str() {
+                "feature" => DefectReference::Feature,
+                "nominal" => DefectReference::Nominal,
+                _ => return Err(AnalysisError::InvalidOption { key: "reference".into(), value: r.clone() }),
+            };
         }
         o.validate()?;
         Ok(o)
@@ -205,9 +246,9 @@ pub struct SurfaceDefect {
     pub area_uncertainty_um2: f64,
     /// Area per point from the local foot-point density (µm²).
     pub area_per_point_um2: f64,
-    /// Deviation of largest magnitude, signed (µm).
+    /// Deviation of largest magnitude from the reference, signed (µm).
     pub peak_um: f64,
-    /// Mean deviation of its points (µm).
+    /// Mean deviation of its points from the reference (µm).
     pub mean_um: f64,
     /// Mean of its measured points (model frame, µm).
     pub centroid: Point3,
@@ -268,6 +309,11 @@ pub struct SurfaceDefects {
     pub ignored_points: usize,
     /// Points inside their face beyond `max_distance` (left out as particles).
     pub beyond_max_distance: usize,
+    /// What the deviations were measured from.
+    pub reference: DefectReference,
+    /// With [`DefectReference::Feature`]: each feature's (or unlabelled face's) median
+    /// deviation that was taken off, largest magnitude first (µm).
+    pub offsets_um: Vec<(String, f64)>,
 }
 
 impl SurfaceDefects {
@@ -357,10 +403,46 @@ pub fn find_surface_defects(
         ctx.correspondences[i].filter(|c| !c.on_boundary && c.signed_distance.is_finite())
     };
 
-    let inlier_d: Vec<f64> = (0..n)
-        .filter(|&i| ctx.inliers[i])
-        .filter_map(|i| inside(i).map(|c| c.signed_distance))
+    // The group a point's offset is taken over: its face's feature, else the face itself.
+    let group_of = |face: u32| -> (bool, u32) {
+        match ctx.model.faces.get(face as usize).and_then(|f| f.feature) {
+            Some(id) => (true, id.0),
+            None => (false, face),
+        }
+    };
+    let mut offset_of: BTreeMap<(bool, u32), f64> = BTreeMap::new();
+    let mut offsets_um = Vec::new();
+    if opts.reference == DefectReference::Feature {
+        let mut groups: BTreeMap<(bool, u32), Vec<f64>> = BTreeMap::new();
+        for i in (0..n).filter(|&i| ctx.inliers[i]) {
+            if let Some(c) = inside(i).filter(|c| c.signed_distance.abs() <= opts.max_distance_um) {
+                groups.entry(group_of(c.face)).or_default().push(c.signed_distance);
+            }
+        }
+        for (g, mut d) in groups {
+            if d.len() >= MIN_OFFSET_POINTS {
+                let m = median_in_place(&mut d);
+                offset_of.insert(g, m);
+                let name = match g {
+                    (true, id) => ctx
+                        .model
+                        .feature(mesometry_core::FeatureId(id))
+                        .map_or_else(|| format!("feature {id}"), |f| f.name.clone()),
+                    (false, f) => format!("face {f}"),
+                };
+                offsets_um.push((name, m));
+            }
+        }
+        offsets_um.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
+    }
+    // The deviation of point i from the reference (NaN where it has no correspondence).
+    let local: Vec<f64> = (0..n)
+        .map(|i| match ctx.correspondences[i] {
+            Some(c) => c.signed_distance - offset_of.get(&group_of(c.face)).copied().unwrap_or(0.0),
+            None => f64::NAN,
+        })
         .collect();
+    let inlier_d: Vec<f64> = (0..n).filter(|&i| ctx.inliers[i] && inside(i).is_some()).map(|i| local[i]).collect();
     let robust_sigma_um = robust_sigma(&inlier_d);
     let (tolerance_um, tolerance_source) = match (opts.tolerance_um, robust_sigma_um) {
         (Some(t), _) => (t, ToleranceSource::Given),
@@ -428,11 +510,10 @@ pub fn find_surface_defects(
     let mut beyond_max_distance = 0;
     for i in 0..n {
         if let Some(c) = inside(i) {
-            let a = c.signed_distance.abs();
-            if a > opts.max_distance_um {
+            if c.signed_distance.abs() > opts.max_distance_um {
                 beyond_max_distance += 1;
-            } else if a > tolerance_um {
-                if c.signed_distance > 0.0 {
+            } else if local[i].abs() > tolerance_um {
+                if local[i] > 0.0 {
                     pos.push(i);
                 } else {
                     neg.push(i);
@@ -454,6 +535,8 @@ pub fn find_surface_defects(
         ignored_regions: (0, 0),
         ignored_points: 0,
         beyond_max_distance,
+        reference: opts.reference,
+        offsets_um,
     };
     let Some(link) = link_um else {
         return Ok(out);
@@ -491,7 +574,7 @@ pub fn find_surface_defects(
     };
     let mut defects: Vec<SurfaceDefect> = regions
         .into_par_iter()
-        .map(|(sign, pts)| describe(ctx, &density, radius, sign, pts))
+        .map(|(sign, pts)| describe(ctx, &local, &density, radius, sign, pts))
         .collect();
     defects.sort_by(|a, b| {
         b.area_um2
@@ -505,6 +588,7 @@ pub fn find_surface_defects(
 /// Statistics of one region (points ascending).
 fn describe(
     ctx: &AnalysisContext,
+    local: &[f64],
     density: &Grid,
     radius: f64,
     sign: DefectSign,
@@ -533,7 +617,7 @@ fn describe(
     let mut faces: BTreeMap<u32, usize> = BTreeMap::new();
     for &i in &points {
         let c = ctx.correspondences[i].expect("defective points have correspondences");
-        let d = c.signed_distance;
+        let d = local[i];
         if d.abs() > peak_um.abs() {
             peak_um = d;
         }
@@ -636,6 +720,68 @@ mod tests {
         // One gross outlier does not move it.
         assert!((robust_sigma(&[1.0, 2.0, 3.0, 4.0, 1e6]).unwrap() - 1.4826).abs() < 1e-12);
         assert!(robust_sigma(&[]).is_none());
+    }
+
+    /// A 100 × 100 µm plate 4 µm above nominal with a 10 × 10 µm bump 3 µm higher still:
+    /// against the nominal the whole plate is a defect; against the feature's as-built
+    /// surface (its median, +4 µm) only the bump is, with its own height.
+    #[test]
+    fn a_feature_offset_is_a_defect_only_against_the_nominal() {
+        use mesometry_core::register::Correspondence;
+        use mesometry_core::{Face, Feature, FeatureId, Model, Plane, TriMesh, Trim};
+        let plane = Plane::try_new(Point3::origin(), Vector3::z()).unwrap();
+        let model = Model {
+            name: "plate".into(),
+            units: Default::default(),
+            faces: vec![Face::new(plane, false, Trim::Rect { u: [0.0, 100.0], v: [0.0, 100.0] }, Some(FeatureId(0)))],
+            features: vec![Feature::new("top", None)],
+            mesh: TriMesh::default(),
+            chordal_tolerance: 0.0,
+            analyses: vec![],
+        };
+        let (mut points, mut corr) = (Vec::new(), Vec::new());
+        for i in 0..100 {
+            for j in 0..100 {
+                let (x, y) = (i as f64 + 0.5, j as f64 + 0.5);
+                let bump = (40.0..50.0).contains(&x) && (40.0..50.0).contains(&y);
+                let d = 4.0 + if bump { 3.0 } else { 0.0 };
+                points.push(Point3::new(x, y, d));
+                corr.push(Some(Correspondence {
+                    face: 0,
+                    foot_point: Point3::new(x, y, 0.0),
+                    normal: Vector3::z(),
+                    signed_distance: d,
+                    uv: [x, y],
+                    on_boundary: false,
+                }));
+            }
+        }
+        let inliers = vec![true; points.len()];
+        let options = Default::default();
+        let ctx = AnalysisContext {
+            model: &model,
+            points: &points,
+            normals: None,
+            correspondences: &corr,
+            inliers: &inliers,
+            scan_to_model: nalgebra::Isometry3::identity(),
+            volume: None,
+            options: &options,
+            surface_uncertainty_um: 0.0,
+        };
+        // Against the nominal every point is defective: the plate (its 3 µm step to the
+        // bump exceeds the 2.5 µm linking radius, so the bump is a region of its own).
+        let nominal = find_surface_defects(&ctx, &DefectOptions::default()).unwrap();
+        let sizes: Vec<usize> = nominal.defects.iter().map(|d| d.points.len()).collect();
+        assert_eq!(sizes, [9_900, 100]);
+        assert!(nominal.offsets_um.is_empty());
+        let opts = DefectOptions { reference: DefectReference::Feature, ..Default::default() };
+        let feature = find_surface_defects(&ctx, &opts).unwrap();
+        assert_eq!(feature.offsets_um, vec![("top".to_string(), 4.0)]);
+        assert_eq!(feature.defects.len(), 1);
+        let d = &feature.defects[0];
+        assert_eq!((d.sign, d.points.len()), (DefectSign::Protrusion, 100));
+        assert_eq!((d.peak_um, d.mean_um), (3.0, 3.0));
     }
 
     #[test]
