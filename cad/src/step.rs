@@ -201,7 +201,7 @@ impl<'a> Ast<'a> {
     }
 }
 
-fn params(r: &Record) -> &[Parameter] {
+pub(crate) fn params(r: &Record) -> &[Parameter] {
     match &r.parameter {
         Parameter::List(l) => l,
         p => std::slice::from_ref(p),
@@ -814,7 +814,6 @@ fn check_magnitudes(ast: &Ast, path: &Path) -> Result<f64, CadError> {
                 "CARTESIAN_POINT" | "CYLINDRICAL_SURFACE" | "CONICAL_SURFACE" | "SPHERICAL_SURFACE"
                     | "TOROIDAL_SURFACE" | "CIRCLE" | "ELLIPSE" | "VECTOR"
             );
-            let direction = name == "DIRECTION";
             let spline = name.starts_with("B_SPLINE") || name.starts_with("BEZIER");
             let point = name == "CARTESIAN_POINT";
             walk(&r.parameter, &mut |p| {
@@ -833,7 +832,8 @@ fn check_magnitudes(ast: &Ast, path: &Path) -> Result<f64, CadError> {
                     }
                     _ => return Ok(()),
                 };
-                if (lengthy || direction) && !x.is_finite() {
+                // (Directions are checked, and normalised, by `normalize_directions`.)
+                if lengthy && !x.is_finite() {
                     return Err(format!("{name} #{id}: a number is not finite"));
                 }
                 if lengthy && x.abs() > MAX_LENGTH_MM {

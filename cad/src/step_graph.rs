@@ -149,19 +149,13 @@ pub(crate) fn check_reference_graph(records: &HashMap<u64, Vec<&Record>>, roots:
 /// which truck's curve division recursed for ever (`sub_parameter_division` never meets
 /// its tolerance on a degenerate frame). Errors name the placement and the entity.
 pub(crate) fn check_placements(records: &HashMap<u64, Vec<&Record>>) -> Result<(), String> {
-    fn list(p: &Parameter) -> &[Parameter] {
-        match p {
-            Parameter::List(l) => l,
-            p => std::slice::from_ref(p),
-        }
-    }
     let components = |id: u64, want: &str| -> Result<Option<Vec<f64>>, String> {
         let Some(rs) = records.get(&id) else { return Ok(None) }; // named by the importer
         let Some(r) = rs.iter().find(|r| r.name == want) else {
             let names: Vec<&str> = rs.iter().map(|r| r.name.as_str()).collect();
             return Err(format!("#{id} is {} where a {want} is required", names.join(" ")));
         };
-        let ps = list(&r.parameter);
+        let ps = crate::step::params(r);
         let Some(Parameter::List(xs)) = ps.get(1) else { return Ok(None) };
         Ok(Some(
             xs.iter()
@@ -182,7 +176,7 @@ pub(crate) fn check_placements(records: &HashMap<u64, Vec<&Record>>) -> Result<(
                 "AXIS2_PLACEMENT_2D" => 2,
                 _ => continue,
             };
-            let ps = list(&r.parameter);
+            let ps = crate::step::params(r);
             let mut dirs: Vec<Vec<f64>> = Vec::new();
             for (k, p) in ps.iter().enumerate().skip(1) {
                 let Parameter::Ref(Name::Entity(e)) = p else { continue }; // `$`: the default

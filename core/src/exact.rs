@@ -261,7 +261,7 @@ pub fn exact_model_from_mesh(
         return bad(format!("feature name '{dup}' is given twice"));
     }
 
-    let (vertices, remap) = weld(&mesh.vertices, opts.weld_tolerance);
+    let (vertices, remap) = crate::mesh::weld_points(&mesh.vertices, opts.weld_tolerance);
     let tris: Vec<[u32; 3]> = mesh
         .triangles
         .iter()
@@ -415,49 +415,6 @@ fn kind_name(k: Kind) -> &'static str {
 /// |distance| of `p` from the surface.
 fn dist(g: &SurfaceGeometry, p: &Point3) -> f64 {
     g.project(p).signed_distance.abs()
-}
-
-/// Grid weld: representative index of every vertex; the kept positions are the first of
-/// each cluster.
-fn weld(points: &[Point3], tol: f64) -> (Vec<Point3>, Vec<u32>) {
-    let cell = tol.max(1e-300);
-    let key = |p: &Point3| {
-        [
-            (p.x / cell).floor() as i64,
-            (p.y / cell).floor() as i64,
-            (p.z / cell).floor() as i64,
-        ]
-    };
-    let mut grid: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
-    let mut kept: Vec<Point3> = Vec::with_capacity(points.len());
-    let mut remap = Vec::with_capacity(points.len());
-    for p in points {
-        let k = key(p);
-        let mut found = None;
-        'search: for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some(list) = grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
-                        for &j in list {
-                            if (kept[j as usize] - p).norm() <= tol {
-                                found = Some(j);
-                                break 'search;
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        remap.push(match found {
-            Some(j) => j,
-            None => {
-                kept.push(*p);
-                grid.entry(k).or_default().push(kept.len() as u32 - 1);
-                kept.len() as u32 - 1
-            }
-        });
-    }
-    (kept, remap)
 }
 
 impl<'a> Ctx<'a> {

@@ -167,40 +167,7 @@ impl TriMesh {
     /// Builders that compute a shared vertex twice, from two faces' sides, call this to
     /// make the tessellation watertight.
     pub fn weld(&mut self, tolerance: f64) {
-        let cell = tolerance.max(f64::MIN_POSITIVE);
-        let key = |p: &Point3| {
-            [(p.x / cell).floor() as i64, (p.y / cell).floor() as i64, (p.z / cell).floor() as i64]
-        };
-        let mut grid: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
-        let mut remap = vec![0u32; self.vertices.len()];
-        let mut kept: Vec<Point3> = Vec::with_capacity(self.vertices.len());
-        for (i, p) in self.vertices.iter().enumerate() {
-            let k = key(p);
-            let mut found = None;
-            'search: for dx in -1..=1 {
-                for dy in -1..=1 {
-                    for dz in -1..=1 {
-                        if let Some(list) = grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
-                            for &j in list {
-                                if (kept[j as usize] - p).norm() <= tolerance {
-                                    found = Some(j);
-                                    break 'search;
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            remap[i] = match found {
-                Some(j) => j,
-                None => {
-                    let j = kept.len() as u32;
-                    kept.push(*p);
-                    grid.entry(k).or_default().push(j);
-                    j
-                }
-            };
-        }
+        let (kept, remap) = weld_points(&self.vertices, tolerance);
         self.vertices = kept;
         let mut tris = Vec::with_capacity(self.triangles.len());
         let mut fids = Vec::with_capacity(self.triangles.len());
@@ -220,6 +187,45 @@ impl TriMesh {
 pub fn bounds_of(points: &[Point3]) -> Option<(Point3, Point3)> {
     let first = *points.first()?;
     Some(points.iter().fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p))))
+}
+
+/// Grid weld of a point set: every point's representative index into the kept points,
+/// the first point of each cluster of points closer than `tolerance` (µm) to it, in input
+/// order. A uniform hash grid of cell `tolerance` makes it O(n).
+pub fn weld_points(points: &[Point3], tolerance: f64) -> (Vec<Point3>, Vec<u32>) {
+    let cell = tolerance.max(f64::MIN_POSITIVE);
+    let key = |p: &Point3| [(p.x / cell).floor() as i64, (p.y / cell).floor() as i64, (p.z / cell).floor() as i64];
+    let mut grid: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+    let mut remap = Vec::with_capacity(points.len());
+    let mut kept: Vec<Point3> = Vec::with_capacity(points.len());
+    for p in points {
+        let k = key(p);
+        let mut found = None;
+        'search: for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(list) = grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                        for &j in list {
+                            if (kept[j as usize] - p).norm() <= tolerance {
+                                found = Some(j);
+                                break 'search;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        remap.push(match found {
+            Some(j) => j,
+            None => {
+                let j = kept.len() as u32;
+                kept.push(*p);
+                grid.entry(k).or_default().push(j);
+                j
+            }
+        });
+    }
+    (kept, remap)
 }
 
 #[cfg(test)]

@@ -161,7 +161,8 @@ impl Default for CloudWriteOptions {
     }
 }
 
-fn check_scale(s: f64, path: &Path) -> Result<()> {
+/// Refuses a unit scale (µm per file unit) that is not finite and positive.
+pub(crate) fn check_scale(s: f64, path: &Path) -> Result<()> {
     if s.is_finite() && s > 0.0 {
         Ok(())
     } else {

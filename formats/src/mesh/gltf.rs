@@ -280,19 +280,29 @@ fn accessor_bytes<'b>(
             format!("buffer view {vi}: byte stride {stride} < element size {elem}"),
         ));
     }
-    let view_end = view.offset() as u128 + view.length() as u128;
-    if view_end > buf.bytes.len() as u128 {
-        return Err(FormatError::HeaderClaimExceedsFile {
+    // A claim of the view (or the accessor in it) beyond what holds it, placed at the
+    // view's first byte in the file when the buffer is the GLB's own.
+    let exceeds = |element: String, declared: u64, needed_bytes: u128, available_bytes: u64| {
+        FormatError::HeaderClaimExceedsFile {
             path: path.to_owned(),
             at: buf
                 .file_offset
                 .map(|o| Position::Byte(o + view.offset() as u64))
                 .unwrap_or(Position::Unknown),
-            element: format!("buffer view {vi} byte"),
-            declared: view.length() as u64,
-            needed_bytes: view_end,
-            available_bytes: buf.bytes.len() as u64,
-        });
+            element,
+            declared,
+            needed_bytes,
+            available_bytes,
+        }
+    };
+    let view_end = view.offset() as u128 + view.length() as u128;
+    if view_end > buf.bytes.len() as u128 {
+        return Err(exceeds(
+            format!("buffer view {vi} byte"),
+            view.length() as u64,
+            view_end,
+            buf.bytes.len() as u64,
+        ));
     }
     let n = acc.count() as u128;
     let need = if n == 0 {
@@ -301,17 +311,12 @@ fn accessor_bytes<'b>(
         (n - 1) * stride as u128 + elem as u128
     } + acc.offset() as u128;
     if need > view.length() as u128 {
-        return Err(FormatError::HeaderClaimExceedsFile {
-            path: path.to_owned(),
-            at: buf
-                .file_offset
-                .map(|o| Position::Byte(o + view.offset() as u64))
-                .unwrap_or(Position::Unknown),
-            element: format!("{what} accessor {ai} element"),
-            declared: acc.count() as u64,
-            needed_bytes: need,
-            available_bytes: view.length() as u64,
-        });
+        return Err(exceeds(
+            format!("{what} accessor {ai} element"),
+            acc.count() as u64,
+            need,
+            view.length() as u64,
+        ));
     }
     let start = view.offset() + acc.offset();
     Ok((

@@ -122,19 +122,6 @@ fn format_of(path: &Path) -> Result<MeshFormat> {
     }
 }
 
-fn check_scale(s: f64, path: &Path) -> Result<()> {
-    if s.is_finite() && s > 0.0 {
-        Ok(())
-    } else {
-        Err(FormatError::InvalidOption {
-            path: path.to_owned(),
-            detail: format!(
-                "unit scale {s} is not a finite positive number of micrometres per file unit"
-            ),
-        })
-    }
-}
-
 /// Reads a mesh model file — `.stl` (ASCII or binary), `.obj`, `.gltf` or `.glb`, chosen
 /// by the extension — into micrometres, with one group per OBJ group/object, glTF node or
 /// STL solid. See the [module documentation](self) for units, welding and positions in
@@ -145,7 +132,7 @@ pub fn read_mesh(path: &Path, opts: &MeshReadOptions) -> Result<LabelledMesh> {
         MeshFormat::Stl | MeshFormat::Obj => MM,
         MeshFormat::Gltf | MeshFormat::Glb => METRE,
     });
-    check_scale(scale, path)?;
+    crate::check_scale(scale, path)?;
     let data = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
     parse_mesh_bytes(&data, path, opts)
 }
@@ -159,7 +146,7 @@ pub fn parse_mesh_bytes(data: &[u8], path: &Path, opts: &MeshReadOptions) -> Res
         MeshFormat::Stl | MeshFormat::Obj => MM,
         MeshFormat::Gltf | MeshFormat::Glb => METRE,
     });
-    check_scale(scale, path)?;
+    crate::check_scale(scale, path)?;
     if data.is_empty() {
         return Err(FormatError::Empty {
             path: path.to_owned(),
@@ -266,7 +253,7 @@ impl RawMesh {
 /// and nothing in a binary STL (one solid). Atomic: a failed write leaves nothing.
 pub fn write_mesh(path: &Path, mesh: &TriMesh, names: &[String], unit_scale: f64) -> Result<()> {
     let format = format_of(path)?;
-    check_scale(unit_scale, path)?;
+    crate::check_scale(unit_scale, path)?;
     let unwritable = |detail: String| FormatError::Unwritable {
         path: path.to_owned(),
         detail,
