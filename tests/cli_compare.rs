@@ -158,6 +158,30 @@ fn compare_refuses_bad_input() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("line 1"), "{}", stderr(&o));
     assert!(!out.exists(), "no output folder left behind");
+    // A --plugin-option value the analysis refuses is bad input (exit 2), whether the
+    // analysis was asked for (--plugin) or the model runs it by default (a ball model
+    // JSON whose analyses list defects): named in the message, after the rest of the
+    // report is written.
+    let (ball, ball_model) = (d.path().join("ball.ply"), d.path().join("ball.json"));
+    mesometry_ok(&["model", "--part", "ball", "--sample", "40", "--out", s(&ball)]);
+    mesometry_ok(&["model", "--part", "ball", "--out", s(&ball_model)]);
+    let mut m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&ball_model).unwrap()).unwrap();
+    m["analyses"] = serde_json::json!(["calibration", "defects"]);
+    std::fs::write(&ball_model, m.to_string()).unwrap();
+    for (model, plugin) in [("ball", Some("defects")), (s(&ball_model), None)] {
+        let option = "defects.reference=sideways";
+        let out = d.path().join(format!("opt-{}", plugin.unwrap_or("default")));
+        let mut a = vec!["compare", "--scan", s(&ball), "--model", model, "--out", s(&out), "--quiet", "--plugin-option", option];
+        if let Some(p) = plugin {
+            a.extend(["--plugin", p]);
+        }
+        let o = mesometry(&a);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{option}: {err}");
+        let (key, value) = option.split_once('.').unwrap().1.split_once('=').unwrap();
+        assert!(err.contains(key) && err.contains(value) && !err.contains("internal"), "{option}: {err}");
+        assert!(out.join("report.json").is_file(), "{option}: the rest of the report is written");
+    }
 }
 
 /// A simulated DVI scan of the nominal gear in a random pose (default noise), extracted

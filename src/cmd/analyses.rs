@@ -68,6 +68,7 @@ pub fn load_plugins(specs: &[String], keep_going: bool) -> Result<LoadedPlugins,
                     not_applicable: false,
                     requested: true,
                     load_error: true,
+                    invalid_option: false,
                 }),
                 Err(e) => return Err(e),
             }
@@ -178,6 +179,7 @@ fn run_one(
         not_applicable,
         requested: !by_default,
         load_error: false,
+        invalid_option: false,
     };
     let Some(a) = registry.analysis(name) else {
         return Err(fail(format!("the model asks for analysis '{name}', which is not available"), false));
@@ -192,7 +194,8 @@ fn run_one(
         }
         Ok(Err(e)) => {
             let na = by_default && matches!(e, AnalysisError::MissingFeature(_) | AnalysisError::MissingNominal { .. });
-            Err(fail(e.to_string(), na))
+            let invalid_option = matches!(e, AnalysisError::InvalidOption { .. });
+            Err(AnalysisFailure { invalid_option, ..fail(e.to_string(), na) })
         }
         Err(p) => Err(fail(format!("the analysis panicked: {}", panic_message(p.as_ref())), false)),
     }

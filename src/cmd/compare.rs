@@ -192,16 +192,18 @@ pub fn analyze(c: &mut Comparison, model: &Model, setup: &AnalysisSetup, volume:
 }
 
 /// After the report is written: the error to exit with when an analysis the user asked
-/// for failed or a plugin library was refused (bad input: exit 2; a failed analysis:
-/// exit 1), so scripts notice; `None` when every requested analysis ran.
+/// for failed, a plugin library was refused or a `--plugin-option` was (bad input: exit
+/// 2; a failed analysis: exit 1), so scripts notice; `None` when every requested analysis
+/// ran and every option was taken.
 pub fn requested_failures(report: &CompareReport, dir: &Path) -> Option<CliError> {
-    let failed: Vec<&AnalysisFailure> = report.analysis_errors.iter().filter(|f| f.requested).collect();
+    let failed: Vec<&AnalysisFailure> =
+        report.analysis_errors.iter().filter(|f| f.requested || f.invalid_option).collect();
     if failed.is_empty() {
         return None;
     }
     let list: Vec<String> = failed.iter().map(|f| format!("{}: {}", f.plugin, f.message)).collect();
     let msg = format!("the report is written to {}, but without: {}", dir.display(), list.join("; "));
-    Some(if failed.iter().any(|f| f.load_error) { CliError::Usage(msg) } else { CliError::Internal(msg) })
+    Some(if failed.iter().any(|f| f.load_error || f.invalid_option) { CliError::Usage(msg) } else { CliError::Internal(msg) })
 }
 
 /// A registered, measured scan.

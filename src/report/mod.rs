@@ -114,6 +114,10 @@ pub struct AnalysisFailure {
     /// True when the plugin library could not be loaded (bad file, another ABI version).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub load_error: bool,
+    /// True when a `--plugin-option` given to it was refused (a bad key's value): bad
+    /// input, which fails the command whether or not the analysis was asked for.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub invalid_option: bool,
 }
 
 /// Everything one comparison found, as plain data.

@@ -375,6 +375,7 @@ fn figures_are_inlined_only_when_inert_and_failures_are_listed() {
         not_applicable: true,
         requested: false,
         load_error: false,
+        invalid_option: false,
     });
     let dir = tempfile::tempdir().unwrap();
     let files = write_report(dir.path(), &report, &cloud, &corr).unwrap();
