@@ -160,7 +160,10 @@ fn flat_chiral_prism_aligns_from_any_pose() {
         // (µm, a few % of its radius), beyond the truncation: with ≥ 1 % of the points
         // there the runner-up scores ≥ 0.1·truncation, far above the truth's rounding level.
         assert!(res.runner_up_score > 0.1 * res.truncation, "trial {trial}: runner-up {} (truncation {})", res.runner_up_score, res.truncation);
-        assert_eq!(res.candidates, 2 * 128);
+        // The principal-axes search tries both directions of the axis, 128 turns each;
+        // point-pair voting adds its own hypotheses on top.
+        assert_eq!(res.candidates - res.point_pair_candidates, 2 * 128);
+        assert!(res.point_pair_candidates > 0);
     }
 }
 
@@ -283,7 +286,7 @@ fn without_flips_only_axis_rotations_are_tried() {
     let cloud: Vec<Point3> = nominal.iter().map(|p| truth.inverse() * p).collect();
     let opts = CoarseOptions { flips: false, axis_steps: 90, ..Default::default() };
     let res = coarse_align(&cloud, &model, &index, &opts).unwrap();
-    assert_eq!(res.candidates, 90);
+    assert_eq!(res.candidates - res.point_pair_candidates, 90);
     let (_, disp) = pose_error(&res.transform, &truth, &nominal);
     assert!(disp < 1e-7 * diag(&model), "displacement {disp:e}");
 }

@@ -5,7 +5,9 @@ pub use super::analyses::{builtin_registry, load_plugins, AnalysisFailure};
 use super::analyses::{parse_plugin_options, print_section, run_analyses, selection};
 use super::extract::{apply_scale, extract, parse_scale, ExtractArgs};
 use super::part::build_or_load_with;
-use super::register::{align, matrix_rows, read_cloud_in_units, read_cloud_with_units, warn_on_unit_mismatch, Init};
+use super::register::{
+    align, matrix_rows, read_cloud_in_units, read_cloud_with_units, verification_json, warn_on_unit_mismatch, Init,
+};
 use crate::error::CliError;
 use crate::output::{print_json, Context};
 use crate::report::{
@@ -94,6 +96,10 @@ pub struct CompareArgs {
     /// Print the summary of report.json as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Write the report even when the verification does not trust the pose (marked so,
+    /// with a red banner in the HTML); the exit code is still 3.
+    #[arg(long)]
+    pub accept_untrusted: bool,
 }
 
 /// Which analyses a comparison runs, with what.
@@ -245,6 +251,7 @@ pub fn compare_cloud(
         timings.push(Timing { stage: "coarse alignment".into(), seconds: a.coarse_seconds });
     }
     timings.push(Timing { stage: "fine registration".into(), seconds: a.fine_seconds });
+    timings.push(Timing { stage: "pose verification".into(), seconds: a.verify_seconds });
     let reg = a.registration;
     let t = Instant::now();
     let tr = reg.transform;
@@ -278,6 +285,8 @@ pub fn compare_cloud(
         sections: Vec::<ReportSection>::new(),
         analysis_errors: Vec::new(),
         timings,
+        verification: verification_json(&a.verification),
+        warnings: a.verification.warnings.clone(),
     };
     Ok(Comparison { report, cloud_model_frame, deviations, registration: reg })
 }
@@ -346,6 +355,25 @@ fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart, mu
         extraction,
         timings,
     )?;
+    // A pose the verification does not trust: nothing is measured on it unless the user
+    // accepts it; the diagnosis is printed either way and the exit code is 3.
+    let untrusted = if c.report.pose_trusted() {
+        None
+    } else {
+        let e = CliError::Untrusted(format!("the pose is not trusted: {}", c.report.warnings.join("; ")));
+        if !args.accept_untrusted {
+            spinner.finish_and_clear();
+            for w in &c.report.warnings {
+                eprintln!("warning: {w}");
+            }
+            if args.json {
+                print_json(&serde_json::json!({ "verification": c.report.verification, "warnings": c.report.warnings }));
+            }
+            eprintln!("no report written; --accept-untrusted writes it anyway, marked untrusted");
+            return Err(e);
+        }
+        Some(e)
+    };
     let volume = extraction_volume(&c.report.extraction);
     if args.surface_uncertainty.is_none() {
         if let Some(x) = &c.report.extraction {
@@ -371,9 +399,16 @@ fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart, mu
             eprintln!("wrote {}", f.display());
         }
     }
-    match requested_failures(&report, &args.out) {
-        Some(e) => Err(e),
-        None => Ok(()),
+    if untrusted.is_some() || !report.warnings.is_empty() {
+        for w in &report.warnings {
+            eprintln!("warning: {w}");
+        }
+    }
+    match (untrusted, requested_failures(&report, &args.out)) {
+        (_, Some(e @ CliError::Usage(_))) => Err(e),
+        (Some(e), _) => Err(e),
+        (None, Some(e)) => Err(e),
+        (None, None) => Ok(()),
     }
 }
 

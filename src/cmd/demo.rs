@@ -348,6 +348,13 @@ fn run_into(args: &DemoArgs, ctx: &Context) -> Result<(), CliError> {
         print_feature_table(&report);
     }
     eprintln!("report: {} ({:.1} s in all)", files.html.display(), start.elapsed().as_secs_f64());
+    // The demo's own scan must give a trusted pose; if it ever does not, say so loudly.
+    if !report.pose_trusted() {
+        for w in &report.warnings {
+            eprintln!("warning: {w}");
+        }
+        return Err(CliError::Untrusted(format!("the pose is not trusted: {}", report.warnings.join("; "))));
+    }
     Ok(())
 }
 

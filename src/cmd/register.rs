@@ -5,7 +5,7 @@ use crate::output::{print_json, Context};
 use clap::{Args, ValueEnum};
 use mesometry_core::index::ModelIndex;
 use mesometry_core::register::fine::{register, RegisterOptions, Registration};
-use mesometry_core::register::{coarse_align, CoarseOptions};
+use mesometry_core::register::{coarse_align, verify_pose, CoarseOptions, Verification, VerifyOptions};
 use super::units::{cloud_read_options, unit_mismatch_warning};
 use mesometry_core::{Model, PointCloud};
 use mesometry_formats::read_cloud;
@@ -49,6 +49,10 @@ pub struct RegisterArgs {
     /// Print the result as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Exit code 3 still marks a pose the verification does not trust; with this flag the
+    /// results are written anyway, each carrying the warnings.
+    #[arg(long)]
+    pub accept_untrusted: bool,
 }
 
 /// The outcome of aligning a cloud, shared by `register`, `compare` and `demo`.
@@ -59,6 +63,10 @@ pub struct Aligned {
     pub coarse_seconds: f64,
     /// Seconds spent in fine registration.
     pub fine_seconds: f64,
+    /// Whether the data single out this pose, with the evidence.
+    pub verification: Verification,
+    /// Seconds spent verifying the pose.
+    pub verify_seconds: f64,
 }
 
 /// Coarse (optional) then fine registration of `cloud` onto `model`.
@@ -70,10 +78,11 @@ pub fn align(
     max_distance: Option<f64>,
 ) -> Result<Aligned, CliError> {
     let t0 = Instant::now();
-    let initial = match init {
-        Init::None => Isometry3::identity(),
-        Init::Auto => coarse_align(&cloud.points, model, index, &CoarseOptions::default())?.transform,
+    let coarse = match init {
+        Init::None => None,
+        Init::Auto => Some(coarse_align(&cloud.points, model, index, &CoarseOptions::default())?),
     };
+    let initial = coarse.as_ref().map_or(Isometry3::identity(), |c| c.transform);
     let coarse_seconds = if init == Init::Auto { t0.elapsed().as_secs_f64() } else { 0.0 };
     let t1 = Instant::now();
     // A symmetric model (a ball, a lone cylinder) leaves motions undetermined: hold them
@@ -87,7 +96,62 @@ pub fn align(
             model.name
         );
     }
-    Ok(Aligned { registration, coarse_seconds, fine_seconds: t1.elapsed().as_secs_f64() })
+    let fine_seconds = t1.elapsed().as_secs_f64();
+    let t2 = Instant::now();
+    let competitors = coarse.as_ref().map_or(&[][..], |c| &c.competitors[..]);
+    let verification = verify_pose(&cloud.points, model, index, &registration, competitors, &VerifyOptions::default())?;
+    Ok(Aligned { registration, coarse_seconds, fine_seconds, verification, verify_seconds: t2.elapsed().as_secs_f64() })
+}
+
+/// The `"verification"` object of the command-line contract (register, compare).
+pub fn verification_json(v: &Verification) -> serde_json::Value {
+    let competitor = |c: &mesometry_core::register::Competitor| {
+        serde_json::json!({
+            "transform": matrix_rows(&c.transform),
+            "score_um": c.score,
+            "rotation_deg": c.rotation_rad.to_degrees(),
+            "translation_um": c.translation_um,
+            "evidence": c.evidence,
+            "symmetric": c.symmetric,
+        })
+    };
+    let competing: Vec<_> = v.competitors.iter().filter(|c| !c.symmetric && Some(c.evidence) <= v.ambiguity_margin.map(|m| m.max(5.0))).map(competitor).collect();
+    serde_json::json!({
+        "trusted": v.trusted,
+        "inlier_fraction": v.inlier_fraction,
+        "coverage": v.coverage,
+        "coverage_radius_um": v.coverage_radius,
+        "explained_fraction": v.explained_fraction,
+        "residual_scale_um": v.residual_scale,
+        "intrinsic_noise_um": v.intrinsic_noise,
+        "inlier_distance_um": v.inlier_distance,
+        "score_um": v.score,
+        "runner_up": v.runner_up.as_ref().map(competitor),
+        "ambiguity_margin": v.ambiguity_margin,
+        "ambiguous": v.ambiguous,
+        "competing_poses": competing,
+        "model_symmetries": v.model_symmetries.iter().map(|s| serde_json::json!({
+            "angle_deg": s.angle_rad.to_degrees(),
+            "motion": matrix_rows(&s.motion),
+        })).collect::<Vec<_>>(),
+        "undetermined_dofs": v.undetermined_dofs,
+    })
+}
+
+/// Prints the verification's warnings on stderr and, for a pose not trusted, the error
+/// that makes the command exit with code 3 (after its outputs are written, when
+/// `accept_untrusted`).
+pub fn untrusted_error(v: &Verification) -> Option<CliError> {
+    for w in &v.warnings {
+        eprintln!("warning: {w}");
+    }
+    (!v.trusted).then(|| {
+        CliError::Untrusted(format!(
+            "the pose is not trusted{}: {}",
+            if v.ambiguous { " (ambiguous)" } else { "" },
+            if v.warnings.is_empty() { "see the verification".to_string() } else { v.warnings.join("; ") }
+        ))
+    })
 }
 
 /// The registration JSON of the command-line contract.
@@ -155,6 +219,18 @@ pub fn run(args: &RegisterArgs, ctx: &Context) -> Result<(), CliError> {
     let mut out = registration_json(r, start.elapsed().as_secs_f64());
     out["coarse_seconds"] = a.coarse_seconds.into();
     out["fine_seconds"] = a.fine_seconds.into();
+    out["verify_seconds"] = a.verify_seconds.into();
+    out["verification"] = verification_json(&a.verification);
+    out["warnings"] = serde_json::json!(a.verification.warnings);
+    let untrusted = untrusted_error(&a.verification);
+    if untrusted.is_some() && !args.accept_untrusted {
+        // The diagnosis (competing poses, thresholds) is still printed; the pose is not.
+        if args.json {
+            let diagnosis = serde_json::json!({ "verification": out["verification"], "warnings": out["warnings"] });
+            print_json(&diagnosis);
+        }
+        return Err(untrusted.expect("checked"));
+    }
     if args.json {
         print_json(&out);
     } else {
@@ -173,5 +249,5 @@ pub fn run(args: &RegisterArgs, ctx: &Context) -> Result<(), CliError> {
         );
         println!("{}", serde_json::to_string_pretty(&out["transform"]).expect("json"));
     }
-    Ok(())
+    untrusted.map_or(Ok(()), Err)
 }

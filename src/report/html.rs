@@ -50,7 +50,9 @@ td.t,th.t{text-align:left}caption{caption-side:bottom;text-align:left;color:#555
 .cards{display:flex;flex-wrap:wrap;gap:.8em}.card{border:1px solid #d0d0d0;border-radius:6px;padding:.5em .9em;min-width:9em}\
 .card b{display:block;font-size:1.3em}.muted{color:#666}figure{margin:1em 0}\
 figure img{max-width:100%;height:auto;border:1px solid #ddd}figcaption{color:#555;font-size:.9em}\
-pre{background:#f7f7f7;padding:.6em;overflow:auto;font-size:.85em}.bad{color:#a50026}.ok{color:#1a7a1a}";
+pre{background:#f7f7f7;padding:.6em;overflow:auto;font-size:.85em}.bad{color:#a50026}.ok{color:#1a7a1a}\
+.banner{background:#a50026;color:#fff;padding:.8em 1.2em;border-radius:6px;margin:1em 0}\
+.note{background:#fff6d5;padding:.5em 1em;border-radius:6px;margin:1em 0}";
 
 fn stats_cells(s: &DeviationStats) -> String {
     let mut o = format!("<td>{}</td>", s.count);
@@ -260,6 +262,21 @@ pub fn page(
         escape(&report.inputs.units),
         env!("CARGO_PKG_VERSION")
     );
+
+    if !report.pose_trusted() {
+        o += "<div class=\"banner\"><b>The pose is not trusted.</b> Every deviation and dimension below stands on it \
+              and may be wrong:<ul>";
+        for w in &report.warnings {
+            let _ = write!(o, "<li>{}</li>", escape(w));
+        }
+        o += "</ul></div>\n";
+    } else if !report.warnings.is_empty() {
+        o += "<div class=\"note\"><ul>";
+        for w in &report.warnings {
+            let _ = write!(o, "<li>{}</li>", escape(w));
+        }
+        o += "</ul></div>\n";
+    }
 
     // Summary cards.
     o += "<h2>Summary</h2>\n<div class=\"cards\">\n";

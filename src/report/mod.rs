@@ -137,9 +137,19 @@ pub struct CompareReport {
     pub analysis_errors: Vec<AnalysisFailure>,
     /// Stage timings.
     pub timings: Vec<Timing>,
+    /// Whether the data single out the pose, with the evidence (the `register --json`
+    /// `"verification"` object); `null` when none was made.
+    pub verification: serde_json::Value,
+    /// What is wrong with or unassessed about the result, in words.
+    pub warnings: Vec<String>,
 }
 
 impl CompareReport {
+    /// False only when a verification was made and did not trust the pose.
+    pub fn pose_trusted(&self) -> bool {
+        self.verification.get("trusted").and_then(|t| t.as_bool()).unwrap_or(true)
+    }
+
     /// The summary `compare --json` prints: report.json without the per-face table.
     pub fn summary_json(&self) -> serde_json::Value {
         json::summary(self)

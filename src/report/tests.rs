@@ -124,6 +124,8 @@ fn report_for(model: &Model, corr: &[Option<Correspondence>]) -> CompareReport {
         }],
         analysis_errors: vec![],
         timings: vec![Timing { stage: "register".into(), seconds: 0.125 }],
+        verification: serde_json::Value::Null,
+        warnings: vec![],
     }
 }
 

@@ -32,6 +32,7 @@
 //!
 //! The search does not depend on fine registration ([`super::fine`]); its result is meant
 //! to be handed to it.
+use super::ppf::{PpfModel, PpfOptions};
 use super::{ClosestFace, Correspondence};
 use crate::error::CoreError;
 use crate::mesh::TriMesh;
@@ -51,7 +52,7 @@ use std::f64::consts::TAU;
 /// let o = CoarseOptions::default();
 /// // The rotation step about the axis is finer than half a tooth pitch of the 62-tooth gear.
 /// assert!(360.0 / o.axis_steps as f64 <= 0.5 * 360.0 / 62.0);
-/// assert!(o.flips && o.samples == 2000);
+/// assert!(o.flips && o.samples == 2000 && o.point_pairs.is_some());
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CoarseOptions {
@@ -69,16 +70,28 @@ pub struct CoarseOptions {
     pub refine: usize,
     /// Seed of the subsample (and of the SO(3) candidates of an isotropic part).
     pub seed: u64,
+    /// Point-pair-feature voting ([`super::ppf`]) for candidates that do not assume the
+    /// scan covers the whole part; `None` = principal-axes candidates only.
+    pub point_pairs: Option<PpfOptions>,
 }
 
 impl Default for CoarseOptions {
     fn default() -> Self {
-        CoarseOptions { samples: 2000, axis_steps: 128, flips: true, refine: 6, seed: 0 }
+        CoarseOptions { samples: 2000, axis_steps: 128, flips: true, refine: 6, seed: 0, point_pairs: Some(PpfOptions::default()) }
     }
 }
 
-/// Result of [`coarse_align`].
+/// A refined candidate pose of the coarse search with its score.
 #[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoredPose {
+    /// Cloud → model transform.
+    pub transform: Isometry3<f64>,
+    /// Truncated RMS distance (µm) at the final truncation, on the scoring subsample.
+    pub score: f64,
+}
+
+/// Result of [`coarse_align`].
+#[derive(Debug, Clone, PartialEq)]
 pub struct CoarseResult {
     /// The transform mapping cloud points into the model frame (p' = R·p + t).
     pub transform: Isometry3<f64>,
@@ -97,6 +110,12 @@ pub struct CoarseResult {
     pub truncation: f64,
     /// Number of candidate poses scored.
     pub candidates: usize,
+    /// Of those, the ones from point-pair voting (0 when it was off or the model or scan
+    /// gave too few oriented samples).
+    pub point_pair_candidates: usize,
+    /// The refined, pairwise distinct candidates, best first (the winner first): the
+    /// competing poses a verification compares the winner with.
+    pub competitors: Vec<ScoredPose>,
 }
 
 /// Aligns `cloud` to `model` from any initial pose (see the [module documentation](self)).
@@ -135,13 +154,40 @@ pub fn coarse_align(
     let medium = &subsample[..m.min(STAGE3_POINTS)];
 
     let rotations = candidate_rotations(&model_cov, &cloud_cov, opts, &mut rng);
-    let candidates: Vec<Isometry3<f64>> = rotations
+    let mut candidates: Vec<Isometry3<f64>> = rotations
         .iter()
         .map(|r| {
             let t = model_centroid.coords - r * cloud_centroid.coords;
             Isometry3::from_parts(Translation3::from(t), *r)
         })
         .collect();
+    // Point-pair hypotheses: starts that do not rest on the scan sharing the model's
+    // centroid and axes (a partial or cluttered scan). A model too small or too curved
+    // for oriented samples leaves the principal-axes candidates alone.
+    let mut point_pair_candidates = 0;
+    if let Some(po) = &opts.point_pairs {
+        if let Ok(ppf) = PpfModel::new(model, po) {
+            let hyps = ppf.hypotheses(cloud);
+            let before = candidates.len();
+            candidates.extend(hyps.iter().map(|h| h.transform));
+            // The votes fix a pose to within about one α bin (12°); a part with an axis of
+            // near-symmetry (a gear's teeth) has twins closer than that, so the best
+            // hypotheses are also tried turned about the model's distinct axis through its
+            // centroid in steps of the axis search, one of which lies in the right basin.
+            if let Some(axis) = distinct_axis(&model_cov) {
+                for h in hyps.iter().take(SPUN_HYPOTHESES) {
+                    for k in 1..=SPIN_STEPS {
+                        for sign in [1.0, -1.0] {
+                            let angle = sign * TAU * k as f64 / opts.axis_steps as f64;
+                            let spin = Isometry3::rotation_wrt_point(UnitQuaternion::from_scaled_axis(axis * angle), model_centroid);
+                            candidates.push(spin * h.transform);
+                        }
+                    }
+                }
+            }
+            point_pair_candidates = candidates.len() - before;
+        }
+    }
     let n_candidates = candidates.len();
 
     // Stage 1: raw scores by successive halving — every candidate on the first points,
@@ -207,13 +253,38 @@ pub fn coarse_align(
             .map(|(_, p)| rms(&distances(p, &subsample, index, tau)))
             .unwrap_or(tau_final),
     };
+    let mut competitors = vec![ScoredPose { transform: best_pose, score }];
+    for (s, p) in &ranked {
+        if !competitors.iter().any(|c| same_pose(&c.transform, p, diag)) {
+            competitors.push(ScoredPose { transform: *p, score: *s });
+        }
+    }
     Ok(CoarseResult {
         transform: best_pose,
         score,
         runner_up_score: runner_up_score.max(score),
         truncation: tau_final,
         candidates: n_candidates,
+        point_pair_candidates,
+        competitors,
     })
+}
+
+/// Point-pair hypotheses also tried spun about the model's distinct axis.
+const SPUN_HYPOTHESES: usize = 8;
+/// Spin steps (of the axis search's step) tried each way about that axis.
+const SPIN_STEPS: usize = 4;
+
+/// The model's distinct principal axis (see [`candidate_rotations`]), if it has one.
+fn distinct_axis(model_cov: &Matrix3<f64>) -> Option<Vector3> {
+    let (mv, me) = sorted_eigen(model_cov);
+    let tiny = 1e-300;
+    let r_lo = mv[1] / mv[0].max(tiny);
+    let r_hi = mv[2] / mv[1].max(tiny);
+    if r_lo.max(r_hi) < DISTINCT_RATIO {
+        return None;
+    }
+    Some(me.column(if r_lo >= r_hi { 0 } else { 2 }).into_owned())
 }
 
 /// Smallest final truncation, as a fraction of the model diagonal (≈ 1.9 µm on the gear):

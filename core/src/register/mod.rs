@@ -9,9 +9,13 @@ use crate::{Point3, Vector3};
 pub mod coarse;
 pub mod datum;
 pub mod fine;
+pub mod ppf;
+pub mod verify;
 
-pub use coarse::{coarse_align, CoarseOptions, CoarseResult};
+pub use coarse::{coarse_align, CoarseOptions, CoarseResult, ScoredPose};
 pub use fine::{distance_jacobian, register, RegisterOptions, Registration, Robust, DOF_NAMES};
+pub use ppf::{PpfModel, PpfOptions};
+pub use verify::{verify_pose, Competitor, Symmetry, Verification, VerifyOptions};
 
 
 
