@@ -155,9 +155,10 @@ fn hundred_random_poses_land_on_the_right_pose() {
 /// 3-2-1 on the gear as a CMM user sets it up: level to the bottom, rotate to the keyway
 /// flats, origin at the inner hub. The keyway pair and the bore are symmetric under a
 /// half turn, so the datums alone allow two poses; the whole cloud tells them apart (the
-/// web arms are 100° out of phase with the flats). Datum points are samples of the
-/// faces, so the fitted secondary line carries a sampling error (the low-discrepancy
-/// samples of the two flats are not exactly balanced); fine registration then removes it.
+/// web arms are 100° out of phase with the flats). Datum points are exact samples of the
+/// faces and the keyway pair's element comes from the flats' fitted normals, so the pose
+/// is exact up to rounding whatever the balance of the two flats' samples (see
+/// `register_datums_gear.rs`); fine registration then keeps it.
 #[test]
 fn datum_alignment_of_the_gear() {
     let (model, index, nominal) = gear();

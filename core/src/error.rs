@@ -34,6 +34,17 @@ pub enum CoreError {
         /// The undetermined degrees of freedom.
         dofs: Vec<String>,
     },
+    /// A feature named by the caller (a datum, a feature to align on) does not exist in
+    /// the model; `available` lists the model's feature names, for the message.
+    #[error("model '{model}' has no feature named '{name}'; its features: {}", available.join(", "))]
+    UnknownFeature {
+        /// The name asked for.
+        name: String,
+        /// The model's name.
+        model: String,
+        /// The model's feature names, in its order.
+        available: Vec<String>,
+    },
     /// A fit or computation needs more points than it was given (a sphere needs 4, …).
     #[error("too few points: need at least {need}, got {got}")]
     TooFewPoints {

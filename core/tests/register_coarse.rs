@@ -442,7 +442,14 @@ fn datum_bad_input_is_a_typed_error() {
     let line: Vec<Point3> = (0..10).map(|i| Point3::new(i as f64, 0.0, 0.0)).collect();
     let ok = DatumPoints { primary: &pts, secondary: &line, tertiary: &pts };
     let invalid = |r: Result<_, CoreError>| matches!(r, Err(CoreError::InvalidGeometry(_)));
-    assert!(invalid(datum_align(&[], &ok, &model, &DatumSpec::new("no such", "flat", "round"))));
+    let unknown = datum_align(&[], &ok, &model, &DatumSpec::new("no such", "flat", "round"));
+    assert!(
+        matches!(&unknown, Err(CoreError::UnknownFeature { name, available, .. }) if name == "no such" && available.len() == 4),
+        "{unknown:?}"
+    );
+    // A primary that is not a plane, a secondary parallel to the primary: no 3-2-1.
+    assert!(invalid(datum_align(&[], &ok, &model, &DatumSpec::new("round", "flat", "bottom"))));
+    assert!(invalid(datum_align(&[], &ok, &model, &DatumSpec::new("bottom", "top", "round"))));
     // Collinear primary points define no plane.
     assert!(invalid(datum_align(&[], &DatumPoints { primary: &line, ..ok }, &model, &DatumSpec::new("bottom", "flat", "round"))));
     // Secondary points on a square grid spread alike in every direction: no line.

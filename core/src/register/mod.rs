@@ -8,9 +8,11 @@ use crate::{Point3, Vector3};
 
 pub mod coarse;
 pub mod datum;
+pub mod feature_fit;
 pub mod fine;
 
 pub use coarse::{coarse_align, CoarseOptions, CoarseResult};
+pub use feature_fit::{datum_align_on_features, register_on_features, select_feature_points, FeatureAlignOptions, FeatureAlignment, FeatureSelection};
 pub use fine::{distance_jacobian, register, RegisterOptions, Registration, Robust, DOF_NAMES};
 
 
