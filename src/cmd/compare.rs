@@ -5,11 +5,12 @@ pub use super::analyses::{builtin_registry, load_plugins, AnalysisFailure};
 use super::analyses::{parse_plugin_options, print_section, run_analyses, selection};
 use super::extract::{apply_scale, extract, parse_scale, ExtractArgs};
 use super::part::build_or_load_with;
+use super::alignment::{parse_alignment, refine_alignment, Alignment};
 use super::register::{align, matrix_rows, read_cloud_in_units, read_cloud_with_units, warn_on_unit_mismatch, Init};
 use crate::error::CliError;
 use crate::output::{print_json, Context};
 use crate::report::{
-    write_report, CompareReport, RegistrationSummary, ReportInputs, ReportSection, Timing, TransformUncertainty,
+    write_report, AlignmentSummary, CompareReport, RegistrationSummary, ReportInputs, ReportSection, Timing, TransformUncertainty,
 };
 use clap::Args;
 use mesometry_core::deviation::{point_deviations, summarize};
@@ -53,6 +54,11 @@ pub struct CompareArgs {
     /// Points farther than this from the model (µm) are left out of registration.
     #[arg(long, value_name = "UM")]
     pub max_distance: Option<f64>,
+    /// What sets the final pose: best-fit (the whole cloud), datums:PRIMARY,SECONDARY,TERTIARY
+    /// (3-2-1 onto a plane, a line or pair of flats, a point) or features:NAME[,NAME…] (best
+    /// fit on those features only; every feature's deviations are then measured from them).
+    #[arg(long, value_name = "METHOD", value_parser = parse_alignment, default_value = "best-fit")]
+    pub align: Alignment,
     /// Stack scans: in-plane pixel size (µm), else from the stack.
     #[arg(long)]
     pub pixel: Option<f64>,
@@ -233,6 +239,7 @@ pub fn compare_cloud(
     model: &Model,
     init: Init,
     max_distance: Option<f64>,
+    alignment: &Alignment,
     extraction: Option<serde_json::Value>,
     mut timings: Vec<Timing>,
 ) -> Result<Comparison, CliError> {
@@ -245,7 +252,11 @@ pub fn compare_cloud(
         timings.push(Timing { stage: "coarse alignment".into(), seconds: a.coarse_seconds });
     }
     timings.push(Timing { stage: "fine registration".into(), seconds: a.fine_seconds });
-    let reg = a.registration;
+    let t = Instant::now();
+    let reg = refine_alignment(cloud, model, &index, &a.registration, alignment)?;
+    if *alignment != Alignment::BestFit {
+        timings.push(Timing { stage: "feature alignment".into(), seconds: t.elapsed().as_secs_f64() });
+    }
     let t = Instant::now();
     let tr = reg.transform;
     let points: Vec<_> = cloud.points.iter().map(|p| tr * p).collect();
@@ -273,6 +284,7 @@ pub fn compare_cloud(
             },
             held_dofs: reg.held_dofs.clone(),
             seconds: a.coarse_seconds + a.fine_seconds,
+            alignment: AlignmentSummary { method: alignment.method().into(), features: alignment.features() },
         },
         deviation,
         sections: Vec::<ReportSection>::new(),
@@ -343,6 +355,7 @@ fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart, mu
         &built.model,
         args.init,
         args.max_distance,
+        &args.align,
         extraction,
         timings,
     )?;

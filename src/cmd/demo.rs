@@ -6,6 +6,7 @@ use super::compare::{
     surface_uncertainty_of_extraction, voids_from_extraction, AnalysisSetup,
 };
 use super::extract::{extract, ExtractArgs};
+use super::alignment::Alignment;
 use super::register::{read_cloud_with_units, Init};
 use super::simulate::{Pose, SimulateArgs};
 use crate::error::CliError;
@@ -237,6 +238,7 @@ fn run_into(args: &DemoArgs, ctx: &Context) -> Result<(), CliError> {
         &nominal,
         Init::Auto,
         None,
+        &Alignment::BestFit,
         Some(extraction.clone()),
         timings,
     )?;

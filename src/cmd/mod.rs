@@ -1,4 +1,5 @@
 //! One module per subcommand.
+pub mod alignment;
 pub mod analyses;
 pub mod calibrate;
 pub mod compare;

@@ -6,6 +6,7 @@ use clap::{Args, ValueEnum};
 use mesometry_core::index::ModelIndex;
 use mesometry_core::register::fine::{register, RegisterOptions, Registration};
 use mesometry_core::register::{coarse_align, CoarseOptions};
+use super::alignment::{parse_alignment, refine_alignment, Alignment};
 use super::units::{cloud_read_options, unit_mismatch_warning};
 use mesometry_core::{Model, PointCloud};
 use mesometry_formats::read_cloud;
@@ -46,6 +47,11 @@ pub struct RegisterArgs {
     /// Points farther than this from the model (µm) are ignored.
     #[arg(long, value_name = "UM")]
     pub max_distance: Option<f64>,
+    /// What sets the final pose: best-fit (the whole cloud), datums:PRIMARY,SECONDARY,TERTIARY
+    /// (3-2-1 onto a plane, a line or pair of flats, a point) or features:NAME[,NAME…] (best
+    /// fit on those features only); names are the model's feature names.
+    #[arg(long, value_name = "METHOD", value_parser = parse_alignment, default_value = "best-fit")]
+    pub align: Alignment,
     /// Print the result as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -150,9 +156,11 @@ pub fn run(args: &RegisterArgs, ctx: &Context) -> Result<(), CliError> {
     let spinner = ctx.spinner("registering");
     let index = ModelIndex::new(&model)?;
     let a = align(&cloud, &model, &index, args.init, args.max_distance)?;
+    let refined = refine_alignment(&cloud, &model, &index, &a.registration, &args.align)?;
     spinner.finish_and_clear();
-    let r = &a.registration;
+    let r = &refined;
     let mut out = registration_json(r, start.elapsed().as_secs_f64());
+    out["alignment"] = args.align.json();
     out["coarse_seconds"] = a.coarse_seconds.into();
     out["fine_seconds"] = a.fine_seconds.into();
     if args.json {

@@ -87,6 +87,17 @@ pub struct RegistrationSummary {
     pub held_dofs: Vec<String>,
     /// Wall time of the registration (s).
     pub seconds: f64,
+    /// What set the final pose (`--align`).
+    pub alignment: AlignmentSummary,
+}
+
+/// The `--align` method of a registration and the features it named.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Default)]
+pub struct AlignmentSummary {
+    /// `best-fit`, `datums` or `features`.
+    pub method: String,
+    /// The named features, in order (empty for the best fit).
+    pub features: Vec<String>,
 }
 
 /// Wall time of one stage of the comparison.

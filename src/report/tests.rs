@@ -105,6 +105,7 @@ fn report_for(model: &Model, corr: &[Option<Correspondence>]) -> CompareReport {
             uncertainty: TransformUncertainty { rotation_urad: [1.0, 2.0, 3.0], translation_um: [0.01, 0.02, 0.03] },
             held_dofs: Vec::new(),
             seconds: 0.125,
+            alignment: AlignmentSummary { method: "best-fit".into(), features: Vec::new() },
         },
         deviation: summarize(model, corr, None),
         sections: vec![ReportSection {
