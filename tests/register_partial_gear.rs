@@ -1,10 +1,17 @@
-//! Global registration of partial, cluttered scans of the LIGA gear.
+//! Global registration of partial and cluttered scans of the LIGA gear, and the pose
+//! verification: a quarter cut away with 10 % outliers, a single optical view, suspended
+//! particles — each from uniformly random poses — land on the one right pose and are
+//! trusted; half the part cut away with 20 % outliers is right or flagged, never wrong
+//! and trusted; a fragment of the top face is not trusted.
+//!
+//! The sweep over many poses that BENCHMARKS.md reports is the ignored test
+//! `partial_scan_sweep` (`TRIALS=100 CASE=cut25 cargo test --release --test
+//! register_partial_gear -- --ignored --nocapture`).
 use mesometry_cad::liga_gear;
 use mesometry_core::index::ModelIndex;
-use mesometry_core::register::ppf::{PpfModel, PpfOptions};
-use mesometry_core::register::{coarse_align, register, verify_pose, CoarseOptions, RegisterOptions, VerifyOptions};
+use mesometry_core::register::{coarse_align, register, verify_pose, CoarseOptions, RegisterOptions, Verification, VerifyOptions};
 use mesometry_core::sample::{sample_surface, SampleOptions};
-use mesometry_core::{Point3, Vector3};
+use mesometry_core::{Model, Point3, Vector3};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -28,81 +35,212 @@ fn gauss(r: &mut impl Rng) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
 }
 
-#[test]
-#[ignore]
-fn ppf_experiment() {
+/// What is done to the nominal samples before the pose is applied.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Case {
+    /// A quarter of the part cut away by a plane along the axis, 10 % outliers.
+    Cut25,
+    /// Half cut away, 20 % outliers.
+    Cut50,
+    /// Only the points whose outward normal faces one random viewing direction.
+    SingleView,
+    /// Five suspended particles of 10–30 µm diameter in the bore and around the part.
+    Particles,
+    /// One 120 µm square patch of the top face.
+    Fragment,
+}
+
+struct Scan {
+    cloud: Vec<Point3>,
+    truth: Isometry3<f64>,
+}
+
+struct Gear {
+    model: Model,
+    index: ModelIndex,
+    points: Vec<Point3>,
+    normals: Vec<Vector3>,
+}
+
+fn gear(spacing: f64) -> Gear {
     let model = liga_gear(&Default::default()).unwrap();
     let index = ModelIndex::new(&model).unwrap();
-    let t0 = Instant::now();
-    let env = |k: &str, d: f64| std::env::var(k).ok().and_then(|s| s.parse().ok()).unwrap_or(d);
-    let d = PpfOptions::default();
-    let popts = PpfOptions { cell_fraction: env("CELL", d.cell_fraction), reference_stride: env("STRIDE", d.reference_stride as f64) as usize, max_bin_fraction: env("BINFRAC", d.max_bin_fraction), angle_bins: env("ABINS", d.angle_bins as f64) as usize, ..d };
-    let ppf = PpfModel::new(&model, &popts).unwrap();
-    println!("ppf model: {} samples, cell {:.2} µm, {} pairs, {:.3} s", ppf.samples().len(), ppf.cell(), ppf.pair_count(), t0.elapsed().as_secs_f64());
-    let spacing: f64 = std::env::var("SPACING").ok().and_then(|s| s.parse().ok()).unwrap_or(3.0);
-    let nominal = sample_surface(&model, &SampleOptions { spacing, face_ids: false }).unwrap().points;
-    let (lo, hi) = model.mesh.bounds().unwrap();
+    let c = sample_surface(&model, &SampleOptions { spacing, face_ids: false }).unwrap();
+    Gear { normals: c.normals.clone().unwrap(), points: c.points, model, index }
+}
+
+/// A scan of `case` at a uniformly random rotation and a translation up to 500 µm,
+/// σ 0.2 µm noise.
+fn scan(g: &Gear, case: Case, r: &mut ChaCha8Rng) -> Scan {
+    let (lo, hi) = g.model.mesh.bounds().unwrap();
     let centre = Point3::from((lo.coords + hi.coords) / 2.0);
-    let mut r = ChaCha8Rng::seed_from_u64(11);
-    for trial in 0..env("TRIALS", 10.0) as usize {
-        let truth = Isometry3::from_parts(
-            Translation3::new(r.random_range(-500.0..500.0), r.random_range(-500.0..500.0), r.random_range(-500.0..500.0)),
-            random_rotation(&mut r),
-        );
-        // Cut 25 % away by a plane of random in-plane direction.
+    let truth = Isometry3::from_parts(
+        Translation3::new(r.random_range(-500.0..500.0), r.random_range(-500.0..500.0), r.random_range(-500.0..500.0)),
+        random_rotation(r),
+    );
+    let cut = |fraction: f64, r: &mut ChaCha8Rng| -> Vec<Point3> {
         let phi: f64 = r.random_range(0.0..TAU);
         let dir = Vector3::new(phi.cos(), phi.sin(), 0.0);
-        let mut proj: Vec<f64> = nominal.iter().map(|p| (p - centre).dot(&dir)).collect();
+        let mut proj: Vec<f64> = g.points.iter().map(|p| (p - centre).dot(&dir)).collect();
         proj.sort_by(f64::total_cmp);
-        let cut = proj[proj.len() * 3 / 4];
-        let mut pts: Vec<Point3> = nominal
-            .iter()
-            .filter(|p| (*p - centre).dot(&dir) < cut)
-            .map(|p| p + Vector3::new(gauss(&mut r), gauss(&mut r), gauss(&mut r)) * 0.2)
-            .collect();
-        let n_out = pts.len() / 9;
-        let pad = 0.1 * (hi - lo);
-        for _ in 0..n_out {
-            pts.push(Point3::new(
-                r.random_range(lo.x - pad.x..hi.x + pad.x),
-                r.random_range(lo.y - pad.y..hi.y + pad.y),
-                r.random_range(lo.z - pad.z..hi.z + pad.z),
-            ));
+        let limit = proj[((1.0 - fraction) * proj.len() as f64) as usize];
+        g.points.iter().filter(|p| (*p - centre).dot(&dir) < limit).copied().collect()
+    };
+    let (mut pts, outliers) = match case {
+        Case::Cut25 => (cut(0.25, r), 0.10),
+        Case::Cut50 => (cut(0.5, r), 0.20),
+        Case::SingleView => {
+            let v = random_rotation(r) * Vector3::z();
+            (g.points.iter().zip(&g.normals).filter(|(_, n)| n.dot(&v) > 0.0).map(|(p, _)| *p).collect(), 0.0)
         }
-        let cloud: Vec<Point3> = pts.iter().map(|p| truth.inverse() * p).collect();
-        let t1 = Instant::now();
-        let hyp = ppf.hypotheses(&cloud);
-        let dt = t1.elapsed().as_secs_f64();
-        let rank = hyp.iter().position(|h| {
-            h.transform.rotation.angle_to(&truth.rotation) < 15f64.to_radians()
-                && (h.transform.translation.vector - truth.translation.vector).norm() < 60.0
-        });
-        let best = &hyp[0];
-        let t2 = Instant::now();
-        let co = CoarseOptions { point_pairs: if env("NOPPF", 0.0) > 0.0 { None } else { Some(popts) }, ..Default::default() };
-        let coarse = coarse_align(&cloud, &model, &index, &co).unwrap();
-        let t3 = Instant::now();
-        let fine = register(&cloud, &index, &coarse.transform, &RegisterOptions { hold_unconstrained: true, ..Default::default() }).unwrap();
-        let t4 = Instant::now();
-        let t5 = Instant::now();
-        let v = verify_pose(&cloud, &model, &index, &fine, &coarse.competitors, &VerifyOptions::default()).unwrap();
-        println!("   scale {:.3} noise {:?} explained {:.3}", v.residual_scale, v.intrinsic_noise, v.explained_fraction);
-        println!("   verify {:.3} s: trusted {} ambiguous {} inliers {:.3} coverage {:.3} margin {:?} score {:.3} sym {} warnings {:?}; comps {:?}",
-            t5.elapsed().as_secs_f64(), v.trusted, v.ambiguous, v.inlier_fraction, v.coverage, v.ambiguity_margin.map(|z| (z * 10.0).round() / 10.0), v.score, v.model_symmetries.len(), v.warnings,
-            v.competitors.iter().map(|c| format!("z{:.1}@{:.1}°", c.evidence, c.rotation_rad.to_degrees())).collect::<Vec<_>>());
-        let rot = fine.transform.rotation.angle_to(&truth.rotation) * 1e6;
-        let tr = (fine.transform.translation.vector - truth.translation.vector).norm();
-        println!("   coarse {:.3} s ({} cands, {} ppf), fine {:.3} s: error {rot:.1} µrad, {tr:.3} µm; score {:.3} runner-up {:.3}; competitors {:?}",
-            (t3 - t2).as_secs_f64(), coarse.candidates, coarse.point_pair_candidates, (t4 - t3).as_secs_f64(), coarse.score, coarse.runner_up_score,
-            coarse.competitors.iter().map(|c| format!("{:.3}@{:.1}°", c.score, c.transform.rotation.angle_to(&truth.rotation).to_degrees())).collect::<Vec<_>>());
-        println!(
-            "trial {trial}: {} pts, {} hyps in {dt:.3} s; right at rank {rank:?}; best votes {} ({:.1}°, {:.1} µm); votes {:?}",
-            cloud.len(),
-            hyp.len(),
-            best.votes,
-            best.transform.rotation.angle_to(&truth.rotation).to_degrees(),
-            (best.transform.translation.vector - truth.translation.vector).norm(),
-            hyp.iter().take(6).map(|h| h.votes).collect::<Vec<_>>()
-        );
+        Case::Particles => {
+            let mut pts = g.points.clone();
+            for k in 0..5 {
+                let radius = r.random_range(5.0..15.0);
+                // In the bore, and beside the part's rim.
+                let at = if k < 2 {
+                    Point3::new(r.random_range(-40.0..40.0), r.random_range(-40.0..40.0), r.random_range(30.0..120.0))
+                } else {
+                    let a: f64 = r.random_range(0.0..TAU);
+                    Point3::new(360.0 * a.cos(), 360.0 * a.sin(), r.random_range(0.0..150.0))
+                };
+                let n = (4.0 * PI * radius * radius / 2.25) as usize;
+                for _ in 0..n {
+                    let d = Vector3::new(gauss(r), gauss(r), gauss(r)).normalize();
+                    pts.push(at + d * radius);
+                }
+            }
+            (pts, 0.0)
+        }
+        Case::Fragment => {
+            // The top-face samples within 60 µm of the one nearest (290, 0) on the top:
+            // a 120 µm patch of the web ring and tooth roots.
+            let top: Vec<Point3> = g.points.iter().filter(|p| (p.z - hi.z).abs() < 1e-6).copied().collect();
+            let aim = Point3::new(290.0, 0.0, hi.z);
+            let c = *top.iter().min_by(|a, b| (*a - aim).norm().total_cmp(&(*b - aim).norm())).unwrap();
+            (top.into_iter().filter(|p| (p - c).norm() < 60.0).collect(), 0.0)
+        }
+    };
+    for p in &mut pts {
+        *p += Vector3::new(gauss(r), gauss(r), gauss(r)) * 0.2;
     }
+    let n_out = (pts.len() as f64 * outliers / (1.0 - outliers)) as usize;
+    let pad = 0.1 * (hi - lo);
+    for _ in 0..n_out {
+        pts.push(Point3::new(
+            r.random_range(lo.x - pad.x..hi.x + pad.x),
+            r.random_range(lo.y - pad.y..hi.y + pad.y),
+            r.random_range(lo.z - pad.z..hi.z + pad.z),
+        ));
+    }
+    Scan { cloud: pts.iter().map(|p| truth.inverse() * p).collect(), truth }
+}
+
+struct Outcome {
+    rotation_urad: f64,
+    translation_um: f64,
+    verification: Verification,
+    seconds: f64,
+}
+
+/// Coarse + fine + verification, as `register` runs them.
+fn align(g: &Gear, s: &Scan, seed: u64) -> Outcome {
+    let t = Instant::now();
+    let coarse = coarse_align(&s.cloud, &g.model, &g.index, &CoarseOptions { seed, ..Default::default() }).unwrap();
+    let fine = register(&s.cloud, &g.index, &coarse.transform, &RegisterOptions { hold_unconstrained: true, ..Default::default() }).unwrap();
+    let seconds = t.elapsed().as_secs_f64();
+    let verification = verify_pose(&s.cloud, &g.model, &g.index, &fine, &coarse.competitors, &VerifyOptions::default()).unwrap();
+    Outcome {
+        rotation_urad: fine.transform.rotation.angle_to(&s.truth.rotation) * 1e6,
+        translation_um: (fine.transform.translation.vector - s.truth.translation.vector).norm(),
+        verification,
+        seconds,
+    }
+}
+
+/// The bound for a right pose: 50 µrad and 0.1 µm. With σ 0.2 µm on ≳ 10⁴ points
+/// the statistical errors are ~1 µrad and ~0.005 µm; a twin one tooth away is 0.1 rad
+/// off, a flip 3.1 rad.
+fn right(o: &Outcome) -> bool {
+    o.rotation_urad < 50.0 && o.translation_um < 0.1
+}
+
+fn describe(o: &Outcome) -> String {
+    let v = &o.verification;
+    format!(
+        "error {:.1} µrad, {:.4} µm; trusted {}, ambiguous {}, explained {:.3}, coverage {:.3}, margin {:?}, warnings {:?}",
+        o.rotation_urad, o.translation_um, v.trusted, v.ambiguous, v.explained_fraction, v.coverage, v.ambiguity_margin, v.warnings
+    )
+}
+
+#[test]
+fn partial_scans_land_on_the_right_pose_and_are_trusted() {
+    // 4 µm spacing keeps the test quick (≈ 10⁵ points); the pose search works on cells of
+    // 19 µm and the verification on ≤ 4·10⁴ points, so density beyond this changes little.
+    let g = gear(4.0);
+    let mut r = ChaCha8Rng::seed_from_u64(1111);
+    for case in [Case::Cut25, Case::SingleView, Case::Particles] {
+        for trial in 0..4 {
+            let s = scan(&g, case, &mut r);
+            let o = align(&g, &s, trial);
+            println!("{case:?} {trial}: {} points, {:.2} s; {}", s.cloud.len(), o.seconds, describe(&o));
+            assert!(right(&o), "{case:?} trial {trial}: {}", describe(&o));
+            assert!(o.verification.trusted && !o.verification.ambiguous, "{case:?} trial {trial}: {}", describe(&o));
+        }
+    }
+}
+
+#[test]
+fn half_scans_are_right_or_flagged_never_silently_wrong() {
+    let g = gear(4.0);
+    let mut r = ChaCha8Rng::seed_from_u64(5050);
+    for trial in 0..4 {
+        let s = scan(&g, Case::Cut50, &mut r);
+        let o = align(&g, &s, trial);
+        println!("Cut50 {trial}: {}", describe(&o));
+        assert!(right(&o) || !o.verification.trusted, "trial {trial}: a wrong pose is trusted: {}", describe(&o));
+    }
+}
+
+#[test]
+fn a_fragment_of_the_top_face_is_not_trusted() {
+    let g = gear(2.0);
+    let mut r = ChaCha8Rng::seed_from_u64(120);
+    let s = scan(&g, Case::Fragment, &mut r);
+    assert!(s.cloud.len() > 500, "{} points", s.cloud.len());
+    let o = align(&g, &s, 0);
+    println!("fragment: {}", describe(&o));
+    // A flat patch leaves its slide and turn in the plane free: whatever pose comes out,
+    // it is not one the data single out.
+    assert!(!o.verification.trusted, "{}", describe(&o));
+    assert!(o.verification.ambiguous || o.verification.coverage < 0.1, "{}", describe(&o));
+}
+
+#[test]
+#[ignore]
+fn partial_scan_sweep() {
+    let env = |k: &str, d: f64| std::env::var(k).ok().and_then(|s| s.parse().ok()).unwrap_or(d);
+    let case = match std::env::var("CASE").as_deref() {
+        Ok("cut50") => Case::Cut50,
+        Ok("view") => Case::SingleView,
+        Ok("particles") => Case::Particles,
+        Ok("fragment") => Case::Fragment,
+        _ => Case::Cut25,
+    };
+    let g = gear(env("SPACING", 1.5));
+    let mut r = ChaCha8Rng::seed_from_u64(env("SEED", 11.0) as u64);
+    let (mut table, mut secs) = ([[0usize; 2]; 2], Vec::new());
+    let trials = env("TRIALS", 10.0) as usize;
+    for trial in 0..trials {
+        let s = scan(&g, case, &mut r);
+        let o = align(&g, &s, trial as u64);
+        secs.push(o.seconds);
+        table[right(&o) as usize][o.verification.trusted as usize] += 1;
+        println!("{case:?} {trial}: {} points, {:.2} s; {}", s.cloud.len(), o.seconds, describe(&o));
+    }
+    secs.sort_by(f64::total_cmp);
+    println!(
+        "{case:?}: right+trusted {}, right+flagged {}, wrong+flagged {}, wrong+trusted {}; median {:.2} s, max {:.2} s",
+        table[1][1], table[1][0], table[0][0], table[0][1], secs[secs.len() / 2], secs[secs.len() - 1]
+    );
 }
