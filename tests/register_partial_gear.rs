@@ -137,6 +137,7 @@ fn scan(g: &Gear, case: Case, r: &mut ChaCha8Rng) -> Scan {
 }
 
 struct Outcome {
+    transform: Isometry3<f64>,
     rotation_urad: f64,
     translation_um: f64,
     verification: Verification,
@@ -151,6 +152,7 @@ fn align(g: &Gear, s: &Scan, seed: u64) -> Outcome {
     let seconds = t.elapsed().as_secs_f64();
     let verification = verify_pose(&s.cloud, &g.model, &g.index, &fine, &coarse.competitors, &VerifyOptions::default()).unwrap();
     Outcome {
+        transform: fine.transform,
         rotation_urad: fine.transform.rotation.angle_to(&s.truth.rotation) * 1e6,
         translation_um: (fine.transform.translation.vector - s.truth.translation.vector).norm(),
         verification,
@@ -243,4 +245,66 @@ fn partial_scan_sweep() {
         "{case:?}: right+trusted {}, right+flagged {}, wrong+flagged {}, wrong+trusted {}; median {:.2} s, max {:.2} s",
         table[1][1], table[1][0], table[0][0], table[0][1], secs[secs.len() / 2], secs[secs.len() - 1]
     );
+}
+
+/// The tooth ring alone (keyway, hubs and web arms cut away): 62 teeth fit any of 62
+/// turns and both sides equally, and the model — which has a keyway — is not symmetric
+/// under them, so the pose is ambiguous.
+#[test]
+fn the_tooth_ring_alone_is_ambiguous() {
+    let g = gear(3.0);
+    let mut r = ChaCha8Rng::seed_from_u64(62);
+    let truth = Isometry3::from_parts(Translation3::new(120.0, -80.0, 40.0), random_rotation(&mut r));
+    let ring: Vec<Point3> = g
+        .points
+        .iter()
+        .filter(|p| p.x.hypot(p.y) > 290.0)
+        .map(|p| truth.inverse() * (p + Vector3::new(gauss(&mut r), gauss(&mut r), gauss(&mut r)) * 0.2))
+        .collect();
+    let o = align(&g, &Scan { cloud: ring, truth }, 0);
+    println!("tooth ring: {}", describe(&o));
+    assert!(o.verification.ambiguous && !o.verification.trusted, "{}", describe(&o));
+}
+
+/// A gear that maps onto itself: 62 teeth, two web arms on the keyway's axis — a half
+/// turn about its axis and the two flips about the in-plane axes are symmetries. Every
+/// twin is a right answer with the same deviations: the result names the symmetry and is
+/// not ambiguous.
+#[test]
+fn a_symmetric_gear_is_not_ambiguous() {
+    let params = mesometry_cad::GearParams { web_arms: 2, web_arm_phase_deg: 0.0, ..Default::default() };
+    let model = mesometry_cad::liga_gear(&params).unwrap();
+    let index = ModelIndex::new(&model).unwrap();
+    let c = sample_surface(&model, &SampleOptions { spacing: 4.0, face_ids: false }).unwrap();
+    let g = Gear { normals: c.normals.clone().unwrap(), points: c.points, model, index };
+    let t = g.model.mesh.bounds().unwrap().1.z;
+    let twins = [
+        Isometry3::identity(),
+        Isometry3::rotation(Vector3::z() * PI),
+        Isometry3::translation(0.0, 0.0, t) * Isometry3::rotation(Vector3::x() * PI),
+        Isometry3::translation(0.0, 0.0, t) * Isometry3::rotation(Vector3::y() * PI),
+    ];
+    let mut r = ChaCha8Rng::seed_from_u64(2);
+    for trial in 0..3 {
+        let s = scan(&g, Case::Cut25, &mut r);
+        let o = align(&g, &s, trial);
+        // Right up to a symmetry: the found pose is one of the truth's twins.
+        let best = twins
+            .iter()
+            .map(|tw| {
+                let tt = tw * s.truth;
+                (o.transform.rotation.angle_to(&tt.rotation) * 1e6, (o.transform.translation.vector - tt.translation.vector).norm())
+            })
+            .fold((f64::INFINITY, f64::INFINITY), |a, b| if b.0 < a.0 { b } else { a });
+        println!(
+            "symmetric gear {trial}: twin error {:.1} µrad, {:.4} µm; symmetries {:?}°; {}",
+            best.0,
+            best.1,
+            o.verification.model_symmetries.iter().map(|m| m.angle_rad.to_degrees().round()).collect::<Vec<_>>(),
+            describe(&o)
+        );
+        assert!(best.0 < 50.0 && best.1 < 0.1, "trial {trial}: not a twin of the truth ({best:?})");
+        assert!(!o.verification.ambiguous && o.verification.trusted, "trial {trial}: {}", describe(&o));
+        assert!(!o.verification.model_symmetries.is_empty(), "trial {trial}: no symmetry named; {}", describe(&o));
+    }
 }
