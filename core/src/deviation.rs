@@ -280,6 +280,122 @@ pub fn summarize(model: &Model, corr: &[Option<Correspondence>], include: Option
     DeviationReport { overall, per_feature, per_face, unassigned }
 }
 
+/// Why a point is left out of the registration or the deviation statistics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Exclusion {
+    /// A coordinate is NaN or infinite.
+    NonFinite,
+    /// No face lies within the correspondence distance (`max_distance`), or no finite
+    /// projection onto one exists.
+    NoFaceWithinMaxDistance,
+    /// The nearest point of the model is on a face's edge, off by more than rounding: no
+    /// nominal surface lies under the point (a wall standing past the nominal top edge),
+    /// so the registration leaves it out; the deviation map still shows its distance.
+    BeyondFaceEdge,
+    /// Given zero weight by the registration's final pass: beyond the robust (MAD-scale)
+    /// cut-off about its face's median — a particle, a burr, missing material — or given
+    /// a zero a-priori weight by the caller.
+    OutlierRejected,
+}
+
+/// Points left out, by reason ([`Exclusion`]). Every reason is always present (0 when
+/// none applies), so a reader can rely on the keys.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct ExcludedPoints {
+    /// [`Exclusion::NonFinite`].
+    pub non_finite: usize,
+    /// [`Exclusion::NoFaceWithinMaxDistance`].
+    pub no_face_within_max_distance: usize,
+    /// [`Exclusion::BeyondFaceEdge`].
+    pub beyond_face_edge: usize,
+    /// [`Exclusion::OutlierRejected`].
+    pub outlier_rejected: usize,
+}
+
+impl ExcludedPoints {
+    /// The number of excluded points over all reasons.
+    pub fn total(&self) -> usize {
+        self.non_finite + self.no_face_within_max_distance + self.beyond_face_edge + self.outlier_rejected
+    }
+}
+
+/// Where every input point went: used, or excluded under a named reason, so that
+/// `used + excluded.total() == total` always.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct PointAccounting {
+    /// Number of input points.
+    pub total: usize,
+    /// Points that count (in the statistics, or in the registration's final pass).
+    pub used: usize,
+    /// The others, by reason.
+    pub excluded: ExcludedPoints,
+}
+
+impl PointAccounting {
+    /// Counts per-point outcomes: `None` = used, `Some(reason)` = excluded.
+    pub fn from_outcomes(outcomes: impl IntoIterator<Item = Option<Exclusion>>) -> PointAccounting {
+        let mut a = PointAccounting::default();
+        for o in outcomes {
+            a.total += 1;
+            let e = &mut a.excluded;
+            match o {
+                None => a.used += 1,
+                Some(Exclusion::NonFinite) => e.non_finite += 1,
+                Some(Exclusion::NoFaceWithinMaxDistance) => e.no_face_within_max_distance += 1,
+                Some(Exclusion::BeyondFaceEdge) => e.beyond_face_edge += 1,
+                Some(Exclusion::OutlierRejected) => e.outlier_rejected += 1,
+            }
+        }
+        a
+    }
+
+    /// Whether every point is either used or excluded under one reason.
+    pub fn is_complete(&self) -> bool {
+        self.used + self.excluded.total() == self.total
+    }
+
+    /// The accounting of the deviation statistics [`summarize`] gives for `points` and
+    /// `corr` with the registration's inliers as its mask (`registration[i]` is `None`
+    /// exactly for the inliers, [`crate::register::Registration::exclusions`]): a point
+    /// is used when it counts in `overall` (so `used == overall.count`); otherwise it is
+    /// non-finite, has no correspondence (or one at a non-finite distance), or was left
+    /// out by the registration, for the registration's reason. Without `registration`
+    /// every point with a correspondence is used (as [`summarize`] without a mask).
+    /// Points beyond the end of `corr` have no correspondence.
+    ///
+    /// # Example
+    /// ```
+    /// use mesometry_core::deviation::{Exclusion, PointAccounting};
+    /// use mesometry_core::register::Correspondence;
+    /// use mesometry_core::{Point3, Vector3};
+    /// let c = Correspondence { face: 0, foot_point: Point3::origin(), normal: Vector3::z(),
+    ///                          signed_distance: 0.5, uv: [0.0, 0.0], on_boundary: false };
+    /// let pts = [Point3::new(0.0, 0.0, 0.5), Point3::new(f64::NAN, 0.0, 0.0), Point3::new(9.0, 0.0, 0.0), Point3::origin()];
+    /// let reg = [None, Some(Exclusion::NonFinite), None, Some(Exclusion::OutlierRejected)];
+    /// let a = PointAccounting::of_deviations(&pts, &[Some(c), None, None, Some(c)], Some(&reg));
+    /// assert_eq!((a.total, a.used), (4, 1));
+    /// assert_eq!((a.excluded.non_finite, a.excluded.no_face_within_max_distance, a.excluded.outlier_rejected), (1, 1, 1));
+    /// assert!(a.is_complete());
+    /// ```
+    pub fn of_deviations(
+        points: &[Point3],
+        corr: &[Option<Correspondence>],
+        registration: Option<&[Option<Exclusion>]>,
+    ) -> PointAccounting {
+        PointAccounting::from_outcomes(points.iter().enumerate().map(|(i, p)| {
+            if !p.iter().all(|x| x.is_finite()) {
+                Some(Exclusion::NonFinite)
+            } else if !corr.get(i).copied().flatten().is_some_and(|c| c.signed_distance.is_finite()) {
+                Some(Exclusion::NoFaceWithinMaxDistance)
+            } else {
+                // A registration with fewer entries than points did not see the rest.
+                registration.and_then(|r| r.get(i).copied().unwrap_or(Some(Exclusion::OutlierRejected)))
+            }
+        }))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -15,7 +15,7 @@ use crate::report::{
     write_report, AlignmentSummary, CompareReport, RegistrationSummary, ReportInputs, ReportSection, Timing, TransformUncertainty,
 };
 use clap::Args;
-use mesometry_core::deviation::{point_deviations, summarize};
+use mesometry_core::deviation::{point_deviations, summarize, PointAccounting};
 use mesometry_core::index::ModelIndex;
 use mesometry_core::register::fine::Registration;
 use mesometry_core::register::Correspondence;
@@ -274,6 +274,7 @@ pub fn compare_cloud(
     let reach = max_distance.unwrap_or(f64::INFINITY);
     let deviations = point_deviations(&cloud_model_frame.points, &index, reach);
     let deviation = summarize(model, &deviations, Some(&reg.inlier));
+    let point_accounting = PointAccounting::of_deviations(&cloud_model_frame.points, &deviations, Some(&reg.exclusions));
     timings.push(Timing { stage: "deviations".into(), seconds: t.elapsed().as_secs_f64() });
     let report = CompareReport {
         inputs: ReportInputs { scan: scan_name.into(), model: model_name.into(), units: "um".into() },
@@ -294,6 +295,7 @@ pub fn compare_cloud(
             alignment: AlignmentSummary { method: alignment.method().into(), features: alignment.features() },
         },
         deviation,
+        point_accounting,
         sections: Vec::<ReportSection>::new(),
         analysis_errors: Vec::new(),
         timings,
@@ -470,6 +472,16 @@ pub fn print_feature_table(report: &CompareReport) {
         r.points,
         r.iterations,
         if r.converged { "" } else { " (NOT converged)" }
+    );
+    let a = &report.point_accounting;
+    println!(
+        "deviations: {} of {} points; excluded {} without a face within the correspondence distance, {} beyond a face's edge, {} outliers, {} not finite",
+        a.used,
+        a.total,
+        a.excluded.no_face_within_max_distance,
+        a.excluded.beyond_face_edge,
+        a.excluded.outlier_rejected,
+        a.excluded.non_finite
     );
     println!("{:<18} {:>8} {:>9} {:>8} {:>9} {:>9}", "feature", "points", "mean µm", "std µm", "p05 µm", "p95 µm");
     for f in &report.deviation.per_feature {

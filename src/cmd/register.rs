@@ -176,6 +176,7 @@ pub fn registration_json(r: &Registration, seconds: f64) -> serde_json::Value {
         },
         "held_dofs": r.held_dofs,
         "seconds": seconds,
+        "point_accounting": r.accounting,
     })
 }
 

@@ -298,12 +298,20 @@ pub fn page(
         reg.iterations,
         num(reg.seconds)
     );
+    let acc = &report.point_accounting;
     let _ = writeln!(
         o,
-        "<p>{} points in the statistics; {} without a face within the correspondence distance \
-         (grey in the maps). Deviation = signed distance along the outward normal of the nominal \
-         surface: positive = material outside nominal.</p>",
-        ov.count, dev.unassigned
+        "<p>{} of {} points in the statistics; excluded: {} without a face within the correspondence \
+         distance (grey in the maps), {} beyond a face's edge and {} rejected as outliers by the \
+         registration, {} not finite. \
+         Deviation = signed distance along the outward normal of the nominal surface: positive = \
+         material outside nominal.</p>",
+        acc.used,
+        acc.total,
+        acc.excluded.no_face_within_max_distance,
+        acc.excluded.beyond_face_edge,
+        acc.excluded.outlier_rejected,
+        acc.excluded.non_finite
     );
 
     // Registration.

@@ -25,7 +25,7 @@ mod html;
 mod json;
 mod ply;
 
-use mesometry_core::deviation::DeviationReport;
+use mesometry_core::deviation::{DeviationReport, PointAccounting};
 use mesometry_core::register::Correspondence;
 use mesometry_core::PointCloud;
 use mesometry_formats::atomic::write_atomically;
@@ -142,6 +142,10 @@ pub struct CompareReport {
     pub registration: RegistrationSummary,
     /// Deviation statistics overall, per feature and per face.
     pub deviation: DeviationReport,
+    /// Where every scan point went: in the deviation statistics (`used`, equal to
+    /// `deviation.overall.count`) or excluded under a named reason; the counts add up to
+    /// the scan's size, which is also deviations.ply's vertex count.
+    pub point_accounting: PointAccounting,
     /// Analyses' results and the demo's truth table.
     pub sections: Vec<ReportSection>,
     /// Analyses that produced no section, and why.

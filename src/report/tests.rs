@@ -4,7 +4,7 @@
 //! reader and a minimal PLY parser written here).
 use super::errormap::{ColourScale, STOPS, UNASSIGNED};
 use super::*;
-use mesometry_core::deviation::summarize;
+use mesometry_core::deviation::{summarize, PointAccounting};
 use mesometry_core::{Face, Feature, FeatureId, Model, Placement, Plane, Point3, Trim, TriMesh, Vector3};
 use std::collections::HashMap;
 
@@ -86,7 +86,7 @@ fn synthetic() -> (Model, PointCloud, Vec<Option<Correspondence>>) {
     (model, PointCloud::from_points(pts), corr)
 }
 
-fn report_for(model: &Model, corr: &[Option<Correspondence>]) -> CompareReport {
+fn report_for(model: &Model, points: &[Point3], corr: &[Option<Correspondence>]) -> CompareReport {
     let mut t = [[0.0; 4]; 4];
     for (i, row) in t.iter_mut().enumerate() {
         row[i] = 1.0;
@@ -108,6 +108,7 @@ fn report_for(model: &Model, corr: &[Option<Correspondence>]) -> CompareReport {
             alignment: AlignmentSummary { method: "best-fit".into(), features: Vec::new() },
         },
         deviation: summarize(model, corr, None),
+        point_accounting: PointAccounting::of_deviations(points, corr, None),
         sections: vec![ReportSection {
             title: "Demo truth <check>".into(),
             source: Some("demo".into()),
@@ -176,7 +177,7 @@ fn same(a: f64, b: f64) -> bool {
 #[test]
 fn writes_every_file_and_each_reads_back() {
     let (model, cloud, corr) = synthetic();
-    let report = report_for(&model, &corr);
+    let report = report_for(&model, &cloud.points, &corr);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("nested").join("report");
     let t0 = std::time::Instant::now();
@@ -323,7 +324,7 @@ fn writes_every_file_and_each_reads_back() {
 #[test]
 fn inconsistent_input_is_refused_before_anything_is_written() {
     let (model, cloud, corr) = synthetic();
-    let report = report_for(&model, &corr);
+    let report = report_for(&model, &cloud.points, &corr);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("r");
     let e = write_report(&out, &report, &cloud, &corr[1..]).unwrap_err();
@@ -341,7 +342,7 @@ fn inconsistent_input_is_refused_before_anything_is_written() {
 #[test]
 fn empty_cloud_still_gives_a_readable_report() {
     let model = box_model();
-    let report = report_for(&model, &[]);
+    let report = report_for(&model, &[], &[]);
     let dir = tempfile::tempdir().unwrap();
     let files = write_report(dir.path(), &report, &PointCloud::default(), &[]).unwrap();
     let back = mesometry_formats::ply::read_ply(&files.ply).unwrap();
@@ -360,7 +361,7 @@ fn empty_cloud_still_gives_a_readable_report() {
 #[test]
 fn figures_are_inlined_only_when_inert_and_failures_are_listed() {
     let (model, cloud, corr) = synthetic();
-    let mut report = report_for(&model, &corr);
+    let mut report = report_for(&model, &cloud.points, &corr);
     let good = r#"<svg xmlns="http://www.w3.org/2000/svg" width="10" height="10"><rect width="10" height="10" fill="red"/></svg>"#;
     let bad = [
         r#"<svg><script>alert(1)</script></svg>"#,

@@ -66,6 +66,7 @@
 //! inliers at the subsample's robust scale and needs about one re-query and a few
 //! least-squares iterations.
 use super::{ClosestFace, Correspondence};
+use crate::deviation::{Exclusion, PointAccounting};
 use crate::error::CoreError;
 use crate::{Point3, Vector3};
 use nalgebra::{Cholesky, Isometry3, Matrix3, Matrix6, SymmetricEigen, Translation3, UnitQuaternion, Vector6};
@@ -227,6 +228,11 @@ pub struct Registration {
     /// Per input point: the face it was last assigned to (`None` when no face lies within
     /// the correspondence distance).
     pub faces: Vec<Option<u32>>,
+    /// Per input point: `None` for an inlier, else why the final pass left it out.
+    pub exclusions: Vec<Option<Exclusion>>,
+    /// The counts of [`Registration::exclusions`]: every input point used (`used ==
+    /// inliers`) or excluded under one reason.
+    pub accounting: PointAccounting,
     /// Degrees of freedom the data left undetermined, held at the initial pose (only with
     /// [`RegisterOptions::hold_unconstrained`]; empty otherwise), named as in
     /// [`CoreError::Unconstrained`]: the parameters with a large share in a motion that
@@ -1295,6 +1301,8 @@ fn solve(
     let acc = accumulate(&cur, &w, &ctx, true);
     let inlier: Vec<bool> = w.iter().map(|&w| w > 0.0).collect();
     let inliers = inlier.iter().filter(|&&b| b).count();
+    let exclusions = exclusions(cloud, &cur, &w, model, &rot_of(&rq), &t, dmax);
+    let accounting = PointAccounting::from_outcomes(exclusions.iter().copied());
     let redundancy = acc.n.saturating_sub(n_free);
     let sigma0 = if redundancy > 0 { (acc.wss / redundancy as f64).sqrt() } else { 0.0 };
     let mut held_dofs: Vec<usize> = Vec::new();
@@ -1332,10 +1340,51 @@ fn solve(
         sigma0,
         inlier,
         faces,
+        exclusions,
+        accounting,
         held_dofs: held_dofs.iter().map(|&j| DOF_NAMES[j].to_string()).collect(),
     };
     let final_scale = pop.and_then(|p| p.scale).map_or(scale, |v| v.max(scale_floor));
     Ok((reg, final_scale))
+}
+
+/// Why each point of the final pass is out (`None`: used, weight `w` > 0): non-finite;
+/// not counted by the last face assignment ([`evaluate`]) — no face within `dmax`, or,
+/// when those few points queried again at the final pose do have a face within `dmax`,
+/// beyond a face's edge (the assignment's only other exclusion; a point drifting into
+/// reach after the last assignment would need a pose change the final passes, which move
+/// the pose by far less than the noise, do not make); or counted but at zero weight —
+/// beyond `dmax`, the robust cut-off or a zero a-priori weight.
+fn exclusions(
+    cloud: &[Point3],
+    pts: &[Pt],
+    w: &[f64],
+    model: &dyn ClosestFace,
+    rot: &Matrix3<f64>,
+    t: &Vector3,
+    dmax: f64,
+) -> Vec<Option<Exclusion>> {
+    cloud
+        .par_iter()
+        .zip(pts.par_iter())
+        .zip(w.par_iter())
+        .with_min_len(4096)
+        .map(|((p, pt), &w)| {
+            if w > 0.0 {
+                None
+            } else if !p.iter().all(|x| x.is_finite()) {
+                Some(Exclusion::NonFinite)
+            } else if !pt.counted {
+                let q = Point3::from(rot * p.coords + t);
+                let reach = model.closest(&q, dmax).is_some_and(|c| (c.face as usize) < model.face_count());
+                Some(if reach { Exclusion::BeyondFaceEdge } else { Exclusion::NoFaceWithinMaxDistance })
+            } else if !(pt.r.abs() <= dmax) {
+                Some(Exclusion::NoFaceWithinMaxDistance)
+            } else {
+                Some(Exclusion::OutlierRejected)
+            }
+        })
+        .collect()
 }
 
 fn free_names(free: &[bool; 6]) -> Vec<String> {
