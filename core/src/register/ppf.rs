@@ -119,8 +119,23 @@ const FLATNESS: f64 = 0.02;
 /// assert!(s.iter().all(|o| o.normal.z.abs() > 0.999999 && (o.point.z - 1.0).abs() < 1e-12));
 /// ```
 pub fn oriented_samples(points: &[Point3], cell: f64, min_points: usize) -> Vec<OrientedSample> {
+    let (keyed, runs) = cells(points, cell);
+    runs.par_iter()
+        .filter(|r| r.len() >= min_points.max(3))
+        .filter_map(|r| {
+            let pl = cell_plane(points, &keyed[r.clone()])?;
+            // A patch that does not span the cell in two directions (a sliver, a line of
+            // points) has no reliable normal either.
+            (pl.flat && pl.l1 >= cell * cell / 200.0).then_some(OrientedSample { point: pl.centroid, normal: pl.normal })
+        })
+        .collect()
+}
+
+/// Points binned in cubic cells of side `cell`: (cell key, point index) sorted by key,
+/// and the index ranges of the cells' runs. Empty for no points or an unusable cell.
+fn cells(points: &[Point3], cell: f64) -> (Vec<(u64, u32)>, Vec<std::ops::Range<usize>>) {
     if points.is_empty() || !(cell > 0.0 && cell.is_finite()) {
-        return Vec::new();
+        return (Vec::new(), Vec::new());
     }
     let lo = points.iter().fold(Point3::new(f64::INFINITY, f64::INFINITY, f64::INFINITY), |a, p| a.inf(p));
     let key = |p: &Point3| -> u64 {
@@ -131,37 +146,44 @@ pub fn oriented_samples(points: &[Point3], cell: f64, min_points: usize) -> Vec<
     };
     let mut keyed: Vec<(u64, u32)> = points.par_iter().enumerate().map(|(i, p)| (key(p), i as u32)).collect();
     keyed.par_sort_unstable();
-    let mut groups: Vec<&[(u64, u32)]> = Vec::new();
+    let mut runs = Vec::new();
     let mut start = 0;
     for i in 1..=keyed.len() {
         if i == keyed.len() || keyed[i].0 != keyed[start].0 {
-            groups.push(&keyed[start..i]);
+            runs.push(start..i);
             start = i;
         }
     }
-    groups
-        .par_iter()
-        .filter(|g| g.len() >= min_points.max(3))
-        .filter_map(|g| {
-            let n = g.len() as f64;
-            let c = g.iter().fold(Vector3::zeros(), |s, &(_, i)| s + points[i as usize].coords) / n;
-            let cov = g.iter().fold(Matrix3::zeros(), |s, &(_, i)| {
-                let d = points[i as usize].coords - c;
-                s + d * d.transpose()
-            }) / n;
-            let e = SymmetricEigen::new(cov);
-            let mut idx = [0usize, 1, 2];
-            idx.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
-            let (l0, l1) = (e.eigenvalues[idx[0]], e.eigenvalues[idx[1]]);
-            // A patch that does not span the cell in two directions (a sliver, a line of
-            // points) has no reliable normal either.
-            if !(l1 > 0.0) || l0 > FLATNESS * l1 || l1 < cell * cell / 200.0 {
-                return None;
-            }
-            let normal = e.eigenvectors.column(idx[0]).normalize();
-            Some(OrientedSample { point: Point3::from(c), normal })
-        })
-        .collect()
+    (keyed, runs)
+}
+
+/// The least-squares plane of one cell's points.
+struct CellPlane {
+    centroid: Point3,
+    normal: Vector3,
+    /// Smallest and middle eigenvalue of the covariance.
+    l0: f64,
+    l1: f64,
+    /// λ₀ ≤ [`FLATNESS`] · λ₁.
+    flat: bool,
+}
+
+fn cell_plane(points: &[Point3], members: &[(u64, u32)]) -> Option<CellPlane> {
+    let n = members.len() as f64;
+    let c = members.iter().fold(Vector3::zeros(), |s, &(_, i)| s + points[i as usize].coords) / n;
+    let cov = members.iter().fold(Matrix3::zeros(), |s, &(_, i)| {
+        let d = points[i as usize].coords - c;
+        s + d * d.transpose()
+    }) / n;
+    let e = SymmetricEigen::new(cov);
+    let mut idx = [0usize, 1, 2];
+    idx.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
+    let (l0, l1) = (e.eigenvalues[idx[0]], e.eigenvalues[idx[1]]);
+    if !(l1 > 0.0) {
+        return None;
+    }
+    let normal = e.eigenvectors.column(idx[0]).normalize();
+    Some(CellPlane { centroid: Point3::from(c), normal, l0, l1, flat: l0 <= FLATNESS * l1 })
 }
 
 /// Quantised, sign-free feature of an ordered pair, or `None` for a pair closer than half
@@ -431,21 +453,18 @@ pub struct PpfHypothesis {
 /// the count of a typical well-filled cell): the points on a densely sampled surface, as
 /// opposed to scattered outliers in sparse cells.
 pub fn dense_points(cloud: &[Point3], cell: f64) -> Vec<bool> {
-    if cloud.is_empty() || !(cell > 0.0 && cell.is_finite()) {
-        return vec![false; cloud.len()];
+    let (keyed, runs) = cells(cloud, cell);
+    let mut dense = vec![false; cloud.len()];
+    if runs.is_empty() {
+        return dense;
     }
-    let min_points = scan_min_points(cloud, cell);
-    let lo = cloud.iter().fold(Point3::new(f64::INFINITY, f64::INFINITY, f64::INFINITY), |a, p| a.inf(p));
-    let key = |p: &Point3| {
-        let c = (p - lo) / cell;
-        let q = |x: f64| (x.max(0.0) as u64).min((1 << 21) - 1);
-        (q(c.x) << 42) | (q(c.y) << 21) | q(c.z)
-    };
-    let mut counts: std::collections::HashMap<u64, usize> = std::collections::HashMap::new();
-    for p in cloud {
-        *counts.entry(key(p)).or_default() += 1;
+    let min_points = min_points_of(&runs);
+    for r in runs.iter().filter(|r| r.len() >= min_points) {
+        for &(_, i) in &keyed[r.clone()] {
+            dense[i as usize] = true;
+        }
     }
-    cloud.iter().map(|p| counts[&key(p)] >= min_points).collect()
+    dense
 }
 
 /// The scan's own noise: the median RMS distance of the points of a flat cell of side
@@ -463,70 +482,25 @@ pub fn intrinsic_noise(cloud: &[Point3], cell: f64) -> Option<f64> {
 
 /// (point count, smallest covariance eigenvalue) of each flat cell with ≥ 8 points.
 fn cell_planes(points: &[Point3], cell: f64) -> Vec<(usize, f64)> {
-    if points.is_empty() || !(cell > 0.0 && cell.is_finite()) {
-        return Vec::new();
-    }
-    let lo = points.iter().fold(Point3::new(f64::INFINITY, f64::INFINITY, f64::INFINITY), |a, p| a.inf(p));
-    let mut keyed: Vec<(u64, u32)> = points
-        .par_iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let c = (p - lo) / cell;
-            let q = |x: f64| (x.max(0.0) as u64).min((1 << 21) - 1);
-            ((q(c.x) << 42) | (q(c.y) << 21) | q(c.z), i as u32)
-        })
-        .collect();
-    keyed.par_sort_unstable();
-    let mut groups: Vec<&[(u64, u32)]> = Vec::new();
-    let mut start = 0;
-    for i in 1..=keyed.len() {
-        if i == keyed.len() || keyed[i].0 != keyed[start].0 {
-            groups.push(&keyed[start..i]);
-            start = i;
-        }
-    }
-    groups
-        .par_iter()
-        .filter(|g| g.len() >= 8)
-        .filter_map(|g| {
-            let n = g.len() as f64;
-            let c = g.iter().fold(Vector3::zeros(), |s, &(_, i)| s + points[i as usize].coords) / n;
-            let cov = g.iter().fold(Matrix3::zeros(), |s, &(_, i)| {
-                let d = points[i as usize].coords - c;
-                s + d * d.transpose()
-            }) / n;
-            let mut e: Vec<f64> = SymmetricEigen::new(cov).eigenvalues.iter().copied().collect();
-            e.sort_by(f64::total_cmp);
-            (e[1] > 0.0 && e[0] <= FLATNESS * e[1]).then_some((g.len(), e[0]))
-        })
+    let (keyed, runs) = cells(points, cell);
+    runs.par_iter()
+        .filter(|r| r.len() >= 8)
+        .filter_map(|r| cell_plane(points, &keyed[r.clone()]).filter(|pl| pl.flat).map(|pl| (r.len(), pl.l0)))
         .collect()
 }
 
 /// Fewest points a scan cell needs to give a sample: a fifth of the count of a typical
 /// well-filled cell (the 90th percentile of the occupied cells), at least 4.
 fn scan_min_points(cloud: &[Point3], cell: f64) -> usize {
-    if cloud.is_empty() {
+    let (_, runs) = cells(cloud, cell);
+    min_points_of(&runs)
+}
+
+/// [`scan_min_points`] of cells given as runs.
+fn min_points_of(runs: &[std::ops::Range<usize>]) -> usize {
+    let mut counts: Vec<usize> = runs.iter().map(|r| r.len()).collect();
+    if counts.is_empty() {
         return 4;
-    }
-    let lo = cloud.iter().fold(Point3::new(f64::INFINITY, f64::INFINITY, f64::INFINITY), |a, p| a.inf(p));
-    let mut keys: Vec<u64> = cloud
-        .par_iter()
-        .map(|p| {
-            let c = (p - lo) / cell;
-            let q = |x: f64| (x.max(0.0) as u64).min((1 << 21) - 1);
-            (q(c.x) << 42) | (q(c.y) << 21) | q(c.z)
-        })
-        .collect();
-    keys.par_sort_unstable();
-    let mut counts = Vec::new();
-    let mut run = 1usize;
-    for i in 1..=keys.len() {
-        if i == keys.len() || keys[i] != keys[i - 1] {
-            counts.push(run);
-            run = 1;
-        } else {
-            run += 1;
-        }
     }
     counts.sort_unstable();
     let p90 = counts[(counts.len() * 9 / 10).min(counts.len() - 1)];
