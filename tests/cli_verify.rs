@@ -68,3 +68,27 @@ fn a_fragment_exits_3_and_compare_writes_nothing_unless_accepted() {
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("class=\"banner\"") && html.contains("The pose is not trusted"));
 }
+
+/// `--init none` from the wrong basin — the cloud turned by one tooth pitch about the
+/// gear's axis, so that registration settles on the neighbouring tooth — is caught: the
+/// global search's poses are its competitors and the right one fits better.
+#[test]
+fn a_start_in_the_wrong_basin_is_not_trusted() {
+    let d = tempfile::tempdir().unwrap();
+    let model = liga_gear(&Default::default()).unwrap();
+    let c = sample_surface(&model, &SampleOptions { spacing: 6.0, face_ids: false }).unwrap();
+    let pitch = std::f64::consts::TAU / 62.0;
+    let turn = UnitQuaternion::from_scaled_axis(Vector3::z() * pitch);
+    let pts: Vec<Point3> = c.points.iter().map(|p| turn * p).collect();
+    let path = d.path().join("turned.xyz");
+    mesometry_formats::write_cloud(&path, &PointCloud::from_points(pts), &Default::default()).unwrap();
+    let o = mesometry(&["register", "--cloud", s(&path), "--model", "liga-gear", "--init", "none", "--json", "--accept-untrusted"]);
+    let out: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let t = &out["transform"];
+    // Registration from the identity settles a tooth off (the keyway and arms disagree).
+    let angle = t[1][0].as_f64().unwrap().atan2(t[0][0].as_f64().unwrap()).abs();
+    assert!(angle < 0.5 * pitch, "settled {angle} rad from the start, not a tooth off");
+    assert_eq!(o.status.code(), Some(3), "{}\n{}", stderr(&o), out["verification"]);
+    assert_eq!(out["verification"]["ambiguous"], true);
+    assert!(out["verification"]["ambiguity_margin"].as_f64().unwrap() < 0.0, "{}", out["verification"]);
+}

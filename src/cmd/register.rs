@@ -104,7 +104,17 @@ pub fn align(
     }
     let fine_seconds = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
-    let competitors = coarse.as_ref().map_or(&[][..], |c| &c.competitors[..]);
+    // A start given by the user is checked too: the global search's poses are its
+    // competitors, so a start in the wrong basin (a tooth off, upside down) is caught. A
+    // model the search cannot handle leaves the ambiguity unassessed, which a warning says.
+    let searched;
+    let competitors = match &coarse {
+        Some(c) => &c.competitors[..],
+        None => {
+            searched = coarse_align(&cloud.points, model, index, &CoarseOptions::default()).map(|c| c.competitors).unwrap_or_default();
+            &searched[..]
+        }
+    };
     let verification = verify_pose(&cloud.points, model, index, &registration, competitors, &VerifyOptions::default())?;
     Ok(Aligned { registration, coarse_seconds, fine_seconds, verification, verify_seconds: t2.elapsed().as_secs_f64() })
 }
