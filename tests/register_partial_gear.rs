@@ -308,3 +308,42 @@ fn a_symmetric_gear_is_not_ambiguous() {
         assert!(!o.verification.model_symmetries.is_empty(), "trial {trial}: no symmetry named; {}", describe(&o));
     }
 }
+
+/// Writes partial scans for the peer benchmark (`bench/global_registration.sh`): for each
+/// case `TRIALS` scans `scan_CASE_K.ply`, `truth.json` (cloud → model, row-major 4×4), our
+/// own outcome in `ours.json`, and `model.ply`, the model's exact samples with normals.
+#[test]
+#[ignore]
+fn partial_scan_export() {
+    let env = |k: &str, d: f64| std::env::var(k).ok().and_then(|s| s.parse().ok()).unwrap_or(d);
+    let dir = std::path::PathBuf::from(std::env::var("BENCH_DIR").unwrap_or_else(|_| "/tmp/mesometry-global-bench".into()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let g = gear(env("SPACING", 3.0));
+    let dense = sample_surface(&g.model, &SampleOptions { spacing: 1.0, face_ids: false }).unwrap();
+    mesometry_formats::write_cloud(dir.join("model.ply"), &dense, &Default::default()).unwrap();
+    let mut r = ChaCha8Rng::seed_from_u64(env("SEED", 7.0) as u64);
+    let (mut truths, mut ours) = (serde_json::Map::new(), serde_json::Map::new());
+    let rows = |t: &Isometry3<f64>| {
+        let m = t.to_homogeneous();
+        (0..4).map(|i| (0..4).map(|j| m[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>()
+    };
+    for (name, case) in [("cut25", Case::Cut25), ("view", Case::SingleView), ("particles", Case::Particles), ("cut50", Case::Cut50)] {
+        for k in 0..env("TRIALS", 5.0) as usize {
+            let s = scan(&g, case, &mut r);
+            let file = format!("scan_{name}_{k}.ply");
+            mesometry_formats::write_cloud(dir.join(&file), &mesometry_core::PointCloud::from_points(s.cloud.clone()), &Default::default()).unwrap();
+            let o = align(&g, &s, k as u64);
+            truths.insert(file.clone(), serde_json::json!(rows(&s.truth)));
+            ours.insert(
+                file,
+                serde_json::json!({
+                    "seconds": o.seconds, "rotation_urad": o.rotation_urad, "translation_um": o.translation_um,
+                    "right": right(&o), "trusted": o.verification.trusted, "points": s.cloud.len(),
+                }),
+            );
+            println!("{name} {k}: {}", describe(&o));
+        }
+    }
+    std::fs::write(dir.join("truth.json"), serde_json::to_string_pretty(&truths).unwrap()).unwrap();
+    std::fs::write(dir.join("ours.json"), serde_json::to_string_pretty(&ours).unwrap()).unwrap();
+}
