@@ -138,6 +138,8 @@ fn scan(g: &Gear, case: Case, r: &mut ChaCha8Rng) -> Scan {
 
 struct Outcome {
     transform: Isometry3<f64>,
+    /// The registration's standard uncertainty of the rotation, √(σx² + σy² + σz²) (µrad).
+    rotation_sigma_urad: f64,
     rotation_urad: f64,
     translation_um: f64,
     verification: Verification,
@@ -148,11 +150,21 @@ struct Outcome {
 fn align(g: &Gear, s: &Scan, seed: u64) -> Outcome {
     let t = Instant::now();
     let coarse = coarse_align(&s.cloud, &g.model, &g.index, &CoarseOptions { seed, ..Default::default() }).unwrap();
-    let fine = register(&s.cloud, &g.index, &coarse.transform, &RegisterOptions { hold_unconstrained: true, ..Default::default() }).unwrap();
+    let fine = match register(&s.cloud, &g.index, &coarse.transform, &RegisterOptions { hold_unconstrained: true, ..Default::default() }) {
+        Ok(f) => f,
+        // No pose at all (a fragment the search lost): flagged, as the command line does
+        // with exit code 3.
+        Err(e) => {
+            let verification = Verification { warnings: vec![format!("no pose: {e}")], ..Default::default() };
+            let inf = f64::INFINITY;
+            return Outcome { transform: coarse.transform, rotation_sigma_urad: inf, rotation_urad: inf, translation_um: inf, verification, seconds: t.elapsed().as_secs_f64() };
+        }
+    };
     let seconds = t.elapsed().as_secs_f64();
     let verification = verify_pose(&s.cloud, &g.model, &g.index, &fine, &coarse.competitors, &VerifyOptions::default()).unwrap();
     Outcome {
         transform: fine.transform,
+        rotation_sigma_urad: fine.rotation_sigma_urad.iter().map(|x| x * x).sum::<f64>().sqrt(),
         rotation_urad: fine.transform.rotation.angle_to(&s.truth.rotation) * 1e6,
         translation_um: (fine.transform.translation.vector - s.truth.translation.vector).norm(),
         verification,
@@ -170,8 +182,8 @@ fn right(o: &Outcome) -> bool {
 fn describe(o: &Outcome) -> String {
     let v = &o.verification;
     format!(
-        "error {:.1} µrad, {:.4} µm; trusted {}, ambiguous {}, explained {:.3}, coverage {:.3}, margin {:?}, warnings {:?}",
-        o.rotation_urad, o.translation_um, v.trusted, v.ambiguous, v.explained_fraction, v.coverage, v.ambiguity_margin, v.warnings
+        "error {:.1} µrad (u {:.1}), {:.4} µm; trusted {}, ambiguous {}, explained {:.3}, coverage {:.3}, margin {:?}, warnings {:?}",
+        o.rotation_urad, o.rotation_sigma_urad, o.translation_um, v.trusted, v.ambiguous, v.explained_fraction, v.coverage, v.ambiguity_margin, v.warnings
     )
 }
 
@@ -227,20 +239,29 @@ fn partial_scan_sweep() {
         Ok("view") => Case::SingleView,
         Ok("particles") => Case::Particles,
         Ok("fragment") => Case::Fragment,
+        Ok("mixed") => Case::Cut25, // drawn per trial below
         _ => Case::Cut25,
     };
+    let mixed = std::env::var("CASE").as_deref() == Ok("mixed");
+    let all = [Case::Cut25, Case::Cut50, Case::SingleView, Case::Particles, Case::Fragment];
+    let mut per_case: std::collections::BTreeMap<String, [[usize; 2]; 2]> = Default::default();
     let g = gear(env("SPACING", 1.5));
     let mut r = ChaCha8Rng::seed_from_u64(env("SEED", 11.0) as u64);
     let (mut table, mut secs) = ([[0usize; 2]; 2], Vec::new());
     let trials = env("TRIALS", 10.0) as usize;
     for trial in 0..trials {
+        let case = if mixed { all[r.random_range(0..all.len())] } else { case };
         let s = scan(&g, case, &mut r);
         let o = align(&g, &s, trial as u64);
         secs.push(o.seconds);
         table[right(&o) as usize][o.verification.trusted as usize] += 1;
+        per_case.entry(format!("{case:?}")).or_default()[right(&o) as usize][o.verification.trusted as usize] += 1;
         println!("{case:?} {trial}: {} points, {:.2} s; {}", s.cloud.len(), o.seconds, describe(&o));
     }
     secs.sort_by(f64::total_cmp);
+    for (c, t) in &per_case {
+        println!("  {c}: right+trusted {}, right+flagged {}, wrong+flagged {}, wrong+trusted {}", t[1][1], t[1][0], t[0][0], t[0][1]);
+    }
     println!(
         "{case:?}: right+trusted {}, right+flagged {}, wrong+flagged {}, wrong+trusted {}; median {:.2} s, max {:.2} s",
         table[1][1], table[1][0], table[0][0], table[0][1], secs[secs.len() / 2], secs[secs.len() - 1]

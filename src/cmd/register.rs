@@ -94,7 +94,15 @@ pub fn align(
     // A symmetric model (a ball, a lone cylinder) leaves motions undetermined: hold them
     // at the start and say so, rather than refuse a scan that is measurable.
     let opts = RegisterOptions { max_correspondence_distance: max_distance, hold_unconstrained: true, ..Default::default() };
-    let registration = register(&cloud.points, index, &initial, &opts)?;
+    let registration = register(&cloud.points, index, &initial, &opts).map_err(|e| match e {
+        // The cloud was read and checked: too few usable points at the pose found means
+        // the data single out no pose (a fragment the search lost), not bad input.
+        mesometry_core::CoreError::InvalidInput(m) => CliError::Untrusted(format!("no pose found: {m}")),
+        mesometry_core::CoreError::TooFewPoints { need, got } => {
+            CliError::Untrusted(format!("no pose found: {got} usable points, registration needs {need}"))
+        }
+        e => e.into(),
+    })?;
     if !registration.held_dofs.is_empty() {
         eprintln!(
             "note: {} not determined by '{}' (its shape is symmetric): held at the initial pose; they move no point off the surfaces",

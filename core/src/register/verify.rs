@@ -137,8 +137,9 @@ pub struct Symmetry {
     pub angle_rad: f64,
 }
 
-/// The verification of a pose (see the [module documentation](self)).
-#[derive(Debug, Clone, PartialEq)]
+/// The verification of a pose (see the [module documentation](self)). The default is the
+/// verdict on no pose at all: nothing measured, not trusted.
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Verification {
     /// The inlier distance τ (µm): 4.685 σ₀ of the fine registration, at least 0.2 % of
     /// the model's bounding-box diagonal.
