@@ -7,33 +7,20 @@
 //! The sweep over many poses that BENCHMARKS.md reports is the ignored test
 //! `partial_scan_sweep` (`TRIALS=100 CASE=cut25 cargo test --release --test
 //! register_partial_gear -- --ignored --nocapture`).
+mod common;
+
+use common::{gauss, random_rotation};
 use mesometry_cad::liga_gear;
 use mesometry_core::index::ModelIndex;
 use mesometry_core::register::{coarse_align, register, verify_pose, CoarseOptions, RegisterOptions, Verification, VerifyOptions};
 use mesometry_core::sample::{sample_surface, SampleOptions};
 use mesometry_core::{Model, Point3, Vector3};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Translation3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::{PI, TAU};
 use std::time::Instant;
 
-fn random_rotation(r: &mut impl Rng) -> UnitQuaternion<f64> {
-    let (u1, u2, u3): (f64, f64, f64) = (r.random(), r.random(), r.random());
-    let (a, b) = ((1.0 - u1).sqrt(), u1.sqrt());
-    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-        b * (TAU * u3).cos(),
-        a * (TAU * u2).sin(),
-        a * (TAU * u2).cos(),
-        b * (TAU * u3).sin(),
-    ))
-}
-
-fn gauss(r: &mut impl Rng) -> f64 {
-    let u1: f64 = 1.0 - r.random::<f64>();
-    let u2: f64 = r.random();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
-}
 
 /// What is done to the nominal samples before the pose is applied.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -2,33 +2,19 @@
 //! BENCHMARKS.md reports (ignored: the imports take seconds to a minute each).
 //!
 //! `TRIALS=10 cargo test --release --test register_partial_step -- --ignored --nocapture`
+mod common;
+
+use common::{gauss, random_rotation};
 use mesometry_cad::read_step;
 use mesometry_core::index::ModelIndex;
 use mesometry_core::register::{coarse_align, register, verify_pose, ClosestFace, CoarseOptions, RegisterOptions, VerifyOptions};
 use mesometry_core::sample::{sample_surface, SampleOptions};
 use mesometry_core::{Point3, Vector3};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Translation3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::f64::consts::{PI, TAU};
 use std::path::PathBuf;
 
-fn random_rotation(r: &mut impl Rng) -> UnitQuaternion<f64> {
-    let (u1, u2, u3): (f64, f64, f64) = (r.random(), r.random(), r.random());
-    let (a, b) = ((1.0 - u1).sqrt(), u1.sqrt());
-    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-        b * (TAU * u3).cos(),
-        a * (TAU * u2).sin(),
-        a * (TAU * u2).cos(),
-        b * (TAU * u3).sin(),
-    ))
-}
-
-fn gauss(r: &mut impl Rng) -> f64 {
-    let u1: f64 = 1.0 - r.random::<f64>();
-    let u2: f64 = r.random();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
-}
 
 const PARTS: [&str; 14] = [
     "step-opencascade/filletbox.step",
@@ -116,7 +102,6 @@ fn step_parts_with_30_percent_cut_away() {
         all_flagged += flagged_n;
         wrong_trusted += wrong_trusted_n;
         total += trials;
-        let _ = index.face_count();
     }
     println!("all: right {all_right}/{total}, flagged {all_flagged}, wrong and trusted {wrong_trusted}");
 }

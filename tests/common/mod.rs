@@ -82,3 +82,23 @@ pub fn fit_sphere(points: &[Point3]) -> (Point3, f64) {
     }
     (Point3::from(c + mean), r)
 }
+
+/// Uniformly random rotation (Shoemake's three-uniform construction of a unit quaternion).
+pub fn random_rotation(r: &mut impl rand::Rng) -> nalgebra::UnitQuaternion<f64> {
+    use std::f64::consts::TAU;
+    let (u1, u2, u3): (f64, f64, f64) = (r.random(), r.random(), r.random());
+    let (a, b) = ((1.0 - u1).sqrt(), u1.sqrt());
+    nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        b * (TAU * u3).cos(),
+        a * (TAU * u2).sin(),
+        a * (TAU * u2).cos(),
+        b * (TAU * u3).sin(),
+    ))
+}
+
+/// A standard normal draw (Box–Muller).
+pub fn gauss(r: &mut impl rand::Rng) -> f64 {
+    let u1: f64 = 1.0 - r.random::<f64>();
+    let u2: f64 = r.random();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
