@@ -120,13 +120,33 @@ const FLATNESS: f64 = 0.02;
 /// ```
 pub fn oriented_samples(points: &[Point3], cell: f64, min_points: usize) -> Vec<OrientedSample> {
     let (keyed, runs) = cells(points, cell);
+    samples_of_cells(points, None, &keyed, &runs, cell, min_points)
+}
+
+/// The oriented samples of binned points ([`cells`]); with `normals` (the points' own
+/// outward normals) each sample's normal takes the sign of the sum of its members'
+/// normals — a flat cell lies on one side of the material, so they agree.
+fn samples_of_cells(
+    points: &[Point3],
+    normals: Option<&[Vector3]>,
+    keyed: &[(u64, u32)],
+    runs: &[std::ops::Range<usize>],
+    cell: f64,
+    min_points: usize,
+) -> Vec<OrientedSample> {
     runs.par_iter()
         .filter(|r| r.len() >= min_points.max(3))
         .filter_map(|r| {
-            let pl = cell_plane(points, &keyed[r.clone()])?;
+            let members = &keyed[r.clone()];
+            let pl = cell_plane(points, members)?;
             // A patch that does not span the cell in two directions (a sliver, a line of
             // points) has no reliable normal either.
-            (pl.flat && pl.l1 >= cell * cell / 200.0).then_some(OrientedSample { point: pl.centroid, normal: pl.normal })
+            if !(pl.flat && pl.l1 >= cell * cell / 200.0) {
+                return None;
+            }
+            let outward = normals.map(|ns| members.iter().fold(Vector3::zeros(), |s, &(_, i)| s + ns[i as usize]));
+            let normal = if outward.is_some_and(|o| o.dot(&pl.normal) < 0.0) { -pl.normal } else { pl.normal };
+            Some(OrientedSample { point: pl.centroid, normal })
         })
         .collect()
 }
@@ -285,13 +305,9 @@ impl PpfModel {
         loop {
             // Five exact samples a cell side: ≈ 25 a flat cell, enough for its plane.
             let cloud = sample_surface(model, &SampleOptions { spacing: cell / 5.0, face_ids: false })?;
-            let normals = cloud.normals.as_ref();
-            samples = oriented_samples(&cloud.points, cell, 8);
-            // Outward signs from the exact normals of the cell's samples: the nearest
-            // exact sample's normal decides (cells are flat, so all agree).
-            if let Some(ns) = normals {
-                orient_outward(&mut samples, &cloud.points, ns, cell);
-            }
+            // Outward signs from the exact normals of each cell's samples.
+            let (keyed, runs) = cells(&cloud.points, cell);
+            samples = samples_of_cells(&cloud.points, cloud.normals.as_deref(), &keyed, &runs, cell, 8);
             if samples.len() <= opts.max_model_samples {
                 break;
             }
@@ -369,8 +385,8 @@ impl PpfModel {
     pub fn hypotheses(&self, cloud: &[Point3]) -> Vec<PpfHypothesis> {
         // The scan's cells hold about as many points as its density gives a flat cell;
         // cells with much fewer are scattered outliers or grazing slivers.
-        let min_points = scan_min_points(cloud, self.cell);
-        let scene = oriented_samples(cloud, self.cell, min_points);
+        let (keyed, runs) = cells(cloud, self.cell);
+        let scene = samples_of_cells(cloud, None, &keyed, &runs, self.cell, min_points_of(&runs));
         if scene.len() < 3 {
             return Vec::new();
         }
@@ -490,13 +506,7 @@ fn cell_planes(points: &[Point3], cell: f64) -> Vec<(usize, f64)> {
 }
 
 /// Fewest points a scan cell needs to give a sample: a fifth of the count of a typical
-/// well-filled cell (the 90th percentile of the occupied cells), at least 4.
-fn scan_min_points(cloud: &[Point3], cell: f64) -> usize {
-    let (_, runs) = cells(cloud, cell);
-    min_points_of(&runs)
-}
-
-/// [`scan_min_points`] of cells given as runs.
+/// well-filled cell (the 90th percentile of the occupied cells, given as runs), at least 4.
 fn min_points_of(runs: &[std::ops::Range<usize>]) -> usize {
     let mut counts: Vec<usize> = runs.iter().map(|r| r.len()).collect();
     if counts.is_empty() {
@@ -505,42 +515,6 @@ fn min_points_of(runs: &[std::ops::Range<usize>]) -> usize {
     counts.sort_unstable();
     let p90 = counts[(counts.len() * 9 / 10).min(counts.len() - 1)];
     (p90 / 5).max(4)
-}
-
-/// Signs each sample's normal by the exact outward normal of the nearest exact sample.
-fn orient_outward(samples: &mut [OrientedSample], points: &[Point3], normals: &[Vector3], cell: f64) {
-    // Cells were built from these same points: a point hash on the cell grid finds the
-    // exact samples of each cell's neighbourhood.
-    let lo = points.iter().fold(Point3::new(f64::INFINITY, f64::INFINITY, f64::INFINITY), |a, p| a.inf(p));
-    let cell_of = |p: &Point3| -> (i64, i64, i64) {
-        let c = (p - lo) / cell;
-        (c.x.floor() as i64, c.y.floor() as i64, c.z.floor() as i64)
-    };
-    let mut grid: std::collections::HashMap<(i64, i64, i64), Vec<u32>> = std::collections::HashMap::new();
-    for (i, p) in points.iter().enumerate() {
-        grid.entry(cell_of(p)).or_default().push(i as u32);
-    }
-    samples.par_iter_mut().for_each(|s| {
-        let (cx, cy, cz) = cell_of(&s.point);
-        let mut best = (f64::INFINITY, Vector3::zeros());
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some(v) = grid.get(&(cx + dx, cy + dy, cz + dz)) {
-                        for &i in v {
-                            let d = (points[i as usize] - s.point).norm_squared();
-                            if d < best.0 {
-                                best = (d, normals[i as usize]);
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        if best.1.dot(&s.normal) < 0.0 {
-            s.normal = -s.normal;
-        }
-    });
 }
 
 /// Greedy clustering of poses sorted by votes: each pose joins the first cluster whose
