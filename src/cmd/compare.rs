@@ -7,7 +7,7 @@ use super::extract::{apply_scale, extract, parse_scale, ExtractArgs};
 use super::part::build_or_load_with;
 use super::alignment::{parse_alignment, refine_alignment, Alignment};
 use super::register::{
-    align, matrix_rows, read_cloud_in_units, read_cloud_with_units, verification_json, warn_on_unit_mismatch, Init,
+    align, matrix_rows, read_cloud_in_units, read_cloud_with_units, report_untrusted, verification_json, warn_on_unit_mismatch, Init,
 };
 use crate::error::CliError;
 use crate::output::{print_json, Context};
@@ -372,23 +372,15 @@ fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart, mu
     )?;
     // A pose the verification does not trust: nothing is measured on it unless the user
     // accepts it; the diagnosis is printed either way and the exit code is 3.
-    let untrusted = if c.report.pose_trusted() {
-        None
-    } else {
-        let e = CliError::Untrusted(format!("the pose is not trusted: {}", c.report.warnings.join("; ")));
-        if !args.accept_untrusted {
-            spinner.finish_and_clear();
-            for w in &c.report.warnings {
-                eprintln!("warning: {w}");
-            }
-            if args.json {
-                print_json(&serde_json::json!({ "verification": c.report.verification, "warnings": c.report.warnings }));
-            }
-            eprintln!("no report written; --accept-untrusted writes it anyway, marked untrusted");
-            return Err(e);
+    if !c.report.pose_trusted() && !args.accept_untrusted {
+        spinner.finish_and_clear();
+        let e = report_untrusted(&c.report.warnings, false).expect("not trusted");
+        if args.json {
+            print_json(&serde_json::json!({ "verification": c.report.verification, "warnings": c.report.warnings }));
         }
-        Some(e)
-    };
+        eprintln!("no report written; --accept-untrusted writes it anyway, marked untrusted");
+        return Err(e);
+    }
     let volume = extraction_volume(&c.report.extraction);
     if args.surface_uncertainty.is_none() {
         if let Some(x) = &c.report.extraction {
@@ -414,11 +406,7 @@ fn run_into(args: &CompareArgs, ctx: &Context, built: super::part::BuiltPart, mu
             eprintln!("wrote {}", f.display());
         }
     }
-    if untrusted.is_some() || !report.warnings.is_empty() {
-        for w in &report.warnings {
-            eprintln!("warning: {w}");
-        }
-    }
+    let untrusted = report_untrusted(&report.warnings, report.pose_trusted());
     match (untrusted, requested_failures(&report, &args.out)) {
         (_, Some(e @ CliError::Usage(_))) => Err(e),
         (Some(e), _) => Err(e),

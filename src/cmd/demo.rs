@@ -351,13 +351,10 @@ fn run_into(args: &DemoArgs, ctx: &Context) -> Result<(), CliError> {
     }
     eprintln!("report: {} ({:.1} s in all)", files.html.display(), start.elapsed().as_secs_f64());
     // The demo's own scan must give a trusted pose; if it ever does not, say so loudly.
-    if !report.pose_trusted() {
-        for w in &report.warnings {
-            eprintln!("warning: {w}");
-        }
-        return Err(CliError::Untrusted(format!("the pose is not trusted: {}", report.warnings.join("; "))));
+    match super::register::report_untrusted(&report.warnings, report.pose_trusted()) {
+        Some(e) => Err(e),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 fn truth_pose(truth: &serde_json::Value) -> Result<nalgebra::Isometry3<f64>, CliError> {

@@ -139,7 +139,10 @@ pub fn verification_json(v: &Verification) -> serde_json::Value {
             "symmetric": c.symmetric,
         })
     };
-    let competing: Vec<_> = v.competitors.iter().filter(|c| !c.symmetric && Some(c.evidence) <= v.ambiguity_margin.map(|m| m.max(5.0))).map(competitor).collect();
+    // The poses that compete (within the evidence threshold `align` verifies with), and
+    // always the runner-up.
+    let within = v.ambiguity_margin.map(|m| m.max(VerifyOptions::default().min_evidence));
+    let competing: Vec<_> = v.competitors.iter().filter(|c| !c.symmetric && Some(c.evidence) <= within).map(competitor).collect();
     serde_json::json!({
         "trusted": v.trusted,
         "inlier_fraction": v.inlier_fraction,
@@ -162,18 +165,17 @@ pub fn verification_json(v: &Verification) -> serde_json::Value {
     })
 }
 
-/// Prints the verification's warnings on stderr and, for a pose not trusted, the error
-/// that makes the command exit with code 3 (after its outputs are written, when
-/// `accept_untrusted`).
-pub fn untrusted_error(v: &Verification) -> Option<CliError> {
-    for w in &v.warnings {
+/// Prints a verification's warnings on stderr and returns, for a pose it does not trust,
+/// the error that makes `register`, `compare` and `demo` exit with code 3 (after their
+/// outputs are written, when the user accepts the pose).
+pub fn report_untrusted(warnings: &[String], trusted: bool) -> Option<CliError> {
+    for w in warnings {
         eprintln!("warning: {w}");
     }
-    (!v.trusted).then(|| {
+    (!trusted).then(|| {
         CliError::Untrusted(format!(
-            "the pose is not trusted{}: {}",
-            if v.ambiguous { " (ambiguous)" } else { "" },
-            if v.warnings.is_empty() { "see the verification".to_string() } else { v.warnings.join("; ") }
+            "the pose is not trusted: {}",
+            if warnings.is_empty() { "see the verification".to_string() } else { warnings.join("; ") }
         ))
     })
 }
@@ -249,7 +251,7 @@ pub fn run(args: &RegisterArgs, ctx: &Context) -> Result<(), CliError> {
     out["verify_seconds"] = a.verify_seconds.into();
     out["verification"] = verification_json(&a.verification);
     out["warnings"] = serde_json::json!(a.verification.warnings);
-    let untrusted = untrusted_error(&a.verification);
+    let untrusted = report_untrusted(&a.verification.warnings, a.verification.trusted);
     if untrusted.is_some() && !args.accept_untrusted {
         // The diagnosis (competing poses, thresholds) is still printed; the pose is not.
         if args.json {

@@ -115,7 +115,8 @@ impl Default for VerifyOptions {
 pub struct Competitor {
     /// Cloud → model transform, refined on the subsample.
     pub transform: Isometry3<f64>,
-    /// Truncated RMS distance (µm, truncated at τ) on the subsample.
+    /// Truncated RMS of the face-centred residuals (µm, truncated at the absolute inlier
+    /// distance) on the subsample.
     pub score: f64,
     /// Rotation from the winner (rad).
     pub rotation_rad: f64,
@@ -151,7 +152,7 @@ pub struct Verification {
     /// Radius (µm) of the coverage test: the largest of τ, the model sample spacing and
     /// 1.5 × the spacing the inliers would have if they covered the model evenly.
     pub coverage_radius: f64,
-    /// Truncated RMS distance (µm) of the winner on the subsample.
+    /// Truncated RMS of the winner's face-centred residuals (µm) on the subsample.
     pub score: f64,
     /// The best competitor that is not a model symmetry (least evidence).
     pub runner_up: Option<Competitor>,
