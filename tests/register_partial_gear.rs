@@ -12,7 +12,7 @@ mod common;
 use common::{gauss, random_rotation};
 use mesometry_cad::liga_gear;
 use mesometry_core::index::ModelIndex;
-use mesometry_core::register::{coarse_align, register, verify_pose, CoarseOptions, RegisterOptions, Verification, VerifyOptions};
+use mesometry_core::register::{register, register_from_any_pose, CoarseOptions, GlobalOptions, RegisterOptions, Verification};
 use mesometry_core::sample::{sample_surface, SampleOptions};
 use mesometry_core::{Model, Point3, Vector3};
 use nalgebra::{Isometry3, Translation3};
@@ -129,33 +129,60 @@ struct Outcome {
     rotation_sigma_urad: f64,
     rotation_urad: f64,
     translation_um: f64,
+    /// The pose error's squared Mahalanobis distance under the reported covariance,
+    /// `eᵀC⁻¹e` over the determined parameters: χ² with as many degrees of freedom if
+    /// the uncertainty is honest (6 for a fully determined pose; median 5.35, 99.9 % below
+    /// 22.5).
+    mahalanobis2: f64,
     verification: Verification,
     seconds: f64,
 }
 
-/// Coarse + fine + verification, as `register` runs them.
+/// Coarse + fine + verification, as `register` runs them (`register_from_any_pose`).
 fn align(g: &Gear, s: &Scan, seed: u64) -> Outcome {
     let t = Instant::now();
-    let coarse = coarse_align(&s.cloud, &g.model, &g.index, &CoarseOptions { seed, ..Default::default() }).unwrap();
-    let fine = match register(&s.cloud, &g.index, &coarse.transform, &RegisterOptions { hold_unconstrained: true, ..Default::default() }) {
-        Ok(f) => f,
+    let opts = GlobalOptions { coarse: CoarseOptions { seed, ..Default::default() }, ..Default::default() };
+    let (fine, verification, seconds) = match register_from_any_pose(&s.cloud, &g.model, &g.index, &opts) {
+        // Coarse + fine, every start; the verification is timed apart.
+        Ok(r) => {
+            if std::env::var("TIMES").is_ok() {
+                println!("  coarse {:.3} s, fine {:.3} s, verify {:.3} s, switches {}", r.coarse_seconds, r.fine_seconds, r.verify_seconds, r.switches);
+            }
+            (r.registration, r.verification, r.coarse_seconds + r.fine_seconds)
+        }
         // No pose at all (a fragment the search lost): flagged, as the command line does
         // with exit code 3.
         Err(e) => {
             let verification = Verification { warnings: vec![format!("no pose: {e}")], ..Default::default() };
             let inf = f64::INFINITY;
-            return Outcome { transform: coarse.transform, rotation_sigma_urad: inf, rotation_urad: inf, translation_um: inf, verification, seconds: t.elapsed().as_secs_f64() };
+            return Outcome { transform: Isometry3::identity(), rotation_sigma_urad: inf, rotation_urad: inf, translation_um: inf, mahalanobis2: inf, verification, seconds: t.elapsed().as_secs_f64() };
         }
     };
-    let seconds = t.elapsed().as_secs_f64();
-    let verification = verify_pose(&s.cloud, &g.model, &g.index, &fine, &coarse.competitors, &VerifyOptions::default()).unwrap();
     Outcome {
         transform: fine.transform,
         rotation_sigma_urad: fine.rotation_sigma_urad.iter().map(|x| x * x).sum::<f64>().sqrt(),
         rotation_urad: fine.transform.rotation.angle_to(&s.truth.rotation) * 1e6,
         translation_um: (fine.transform.translation.vector - s.truth.translation.vector).norm(),
+        mahalanobis2: mahalanobis2(&fine, &s.truth),
         verification,
         seconds,
+    }
+}
+
+/// `eᵀC⁻¹e` for the error of `fine` against `truth`, in the covariance's coordinates (a
+/// left perturbation about the model origin, `q → exp([ω]ₓ)·q + δt`): `ω` from
+/// `R·R_true⁻¹`, `δt = t − exp([ω]ₓ)·t_true`. Held motions (σ NaN) are left out.
+fn mahalanobis2(fine: &mesometry_core::register::Registration, truth: &Isometry3<f64>) -> f64 {
+    let dr = fine.transform.rotation * truth.rotation.inverse();
+    let w = dr.scaled_axis();
+    let dt = fine.transform.translation.vector - dr * truth.translation.vector;
+    let e = [w.x, w.y, w.z, dt.x, dt.y, dt.z];
+    let keep: Vec<usize> = (0..6).filter(|&j| fine.covariance[(j, j)] > 0.0 && !fine.held_dofs.contains(&mesometry_core::register::DOF_NAMES[j].to_string())).collect();
+    let c = nalgebra::DMatrix::from_fn(keep.len(), keep.len(), |a, b| fine.covariance[(keep[a], keep[b])]);
+    let e = nalgebra::DVector::from_iterator(keep.len(), keep.iter().map(|&j| e[j]));
+    match c.cholesky() {
+        Some(ch) => e.dot(&ch.solve(&e)),
+        None => f64::INFINITY,
     }
 }
 
@@ -169,8 +196,8 @@ fn right(o: &Outcome) -> bool {
 fn describe(o: &Outcome) -> String {
     let v = &o.verification;
     format!(
-        "error {:.1} µrad (u {:.1}), {:.4} µm; trusted {}, ambiguous {}, explained {:.3}, coverage {:.3}, margin {:?}, warnings {:?}",
-        o.rotation_urad, o.rotation_sigma_urad, o.translation_um, v.trusted, v.ambiguous, v.explained_fraction, v.coverage, v.ambiguity_margin, v.warnings
+        "error {:.1} µrad (u {:.1}), {:.4} µm, eᵀC⁻¹e {:.1}; trusted {}, ambiguous {}, explained {:.3}, coverage {:.3}, margin {:?}, warnings {:?}",
+        o.rotation_urad, o.rotation_sigma_urad, o.translation_um, o.mahalanobis2, v.trusted, v.ambiguous, v.explained_fraction, v.coverage, v.ambiguity_margin, v.warnings
     )
 }
 
@@ -234,18 +261,43 @@ fn partial_scan_sweep() {
     let mut per_case: std::collections::BTreeMap<String, [[usize; 2]; 2]> = Default::default();
     let g = gear(env("SPACING", 1.5));
     let mut r = ChaCha8Rng::seed_from_u64(env("SEED", 11.0) as u64);
-    let (mut table, mut secs) = ([[0usize; 2]; 2], Vec::new());
+    let (mut table, mut secs, mut m2) = ([[0usize; 2]; 2], Vec::new(), Vec::new());
+    let (mut flagged_wrong, mut truth_among) = (0usize, 0usize);
     let trials = env("TRIALS", 10.0) as usize;
     for trial in 0..trials {
         let case = if mixed { all[r.random_range(0..all.len())] } else { case };
         let s = scan(&g, case, &mut r);
         let o = align(&g, &s, trial as u64);
         secs.push(o.seconds);
+        if o.verification.trusted {
+            m2.push(o.mahalanobis2);
+        } else if !right(&o) && o.verification.ambiguous {
+            flagged_wrong += 1;
+            // Competitors are refined on a subsample: "the right pose" within 2 mrad, 2 µm.
+            let near = |c: &mesometry_core::register::Competitor| {
+                c.transform.rotation.angle_to(&s.truth.rotation) < 2e-3
+                    && (c.transform.translation.vector - s.truth.translation.vector).norm() < 2.0
+            };
+            truth_among += o.verification.competitors.iter().any(near) as usize;
+        }
         table[right(&o) as usize][o.verification.trusted as usize] += 1;
         per_case.entry(format!("{case:?}")).or_default()[right(&o) as usize][o.verification.trusted as usize] += 1;
         println!("{case:?} {trial}: {} points, {:.2} s; {}", s.cloud.len(), o.seconds, describe(&o));
     }
     secs.sort_by(f64::total_cmp);
+    m2.sort_by(f64::total_cmp);
+    if !m2.is_empty() {
+        // Honest uncertainties: eᵀC⁻¹e ~ χ²₆, median 5.35, 1 in 1000 above 22.5.
+        println!(
+            "trusted poses' eᵀC⁻¹e: median {:.2}, 90 % {:.2}, max {:.2}; {} of {} above 22.5",
+            m2[m2.len() / 2],
+            m2[m2.len() * 9 / 10],
+            m2[m2.len() - 1],
+            m2.iter().filter(|&&x| x > 22.5).count(),
+            m2.len()
+        );
+    }
+    println!("wrong poses flagged ambiguous: {flagged_wrong}, the right pose among their competitors in {truth_among}");
     for (c, t) in &per_case {
         println!("  {c}: right+trusted {}, right+flagged {}, wrong+flagged {}, wrong+trusted {}", t[1][1], t[1][0], t[0][0], t[0][1]);
     }
@@ -355,3 +407,4 @@ fn partial_scan_export() {
     std::fs::write(dir.join("truth.json"), serde_json::to_string_pretty(&truths).unwrap()).unwrap();
     std::fs::write(dir.join("ours.json"), serde_json::to_string_pretty(&ours).unwrap()).unwrap();
 }
+

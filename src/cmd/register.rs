@@ -4,8 +4,8 @@ use crate::error::CliError;
 use crate::output::{print_json, Context};
 use clap::{Args, ValueEnum};
 use mesometry_core::index::ModelIndex;
-use mesometry_core::register::fine::{register, RegisterOptions, Registration};
-use mesometry_core::register::{coarse_align, verify_pose, CoarseOptions, Verification, VerifyOptions};
+use mesometry_core::register::fine::{RegisterOptions, Registration};
+use mesometry_core::register::{register_from_any_pose, GlobalOptions, Start, Verification, VerifyOptions};
 use super::alignment::{parse_alignment, refine_alignment, Alignment};
 use super::units::{cloud_read_options, unit_mismatch_warning};
 use mesometry_core::{Model, PointCloud};
@@ -75,7 +75,9 @@ pub struct Aligned {
     pub verify_seconds: f64,
 }
 
-/// Coarse (optional) then fine registration of `cloud` onto `model`.
+/// Coarse (optional) then fine registration of `cloud` onto `model`, verified; a search
+/// start that the verification finds beaten decisively by a competitor is replaced by it
+/// (`register_from_any_pose`).
 pub fn align(
     cloud: &PointCloud,
     model: &Model,
@@ -83,18 +85,19 @@ pub fn align(
     init: Init,
     max_distance: Option<f64>,
 ) -> Result<Aligned, CliError> {
-    let t0 = Instant::now();
-    let coarse = match init {
-        Init::None => None,
-        Init::Auto => Some(coarse_align(&cloud.points, model, index, &CoarseOptions::default())?),
-    };
-    let initial = coarse.as_ref().map_or(Isometry3::identity(), |c| c.transform);
-    let coarse_seconds = if init == Init::Auto { t0.elapsed().as_secs_f64() } else { 0.0 };
-    let t1 = Instant::now();
     // A symmetric model (a ball, a lone cylinder) leaves motions undetermined: hold them
-    // at the start and say so, rather than refuse a scan that is measurable.
-    let opts = RegisterOptions { max_correspondence_distance: max_distance, hold_unconstrained: true, ..Default::default() };
-    let registration = register(&cloud.points, index, &initial, &opts).map_err(|e| match e {
+    // at the start and say so, rather than refuse a scan that is measurable. A start given
+    // by the user is checked too: the global search's poses are its competitors, so a
+    // start in the wrong basin (a tooth off, upside down) is caught.
+    let opts = GlobalOptions {
+        start: match init {
+            Init::Auto => Start::Search,
+            Init::None => Start::Given(Isometry3::identity()),
+        },
+        fine: RegisterOptions { max_correspondence_distance: max_distance, hold_unconstrained: true, ..Default::default() },
+        ..Default::default()
+    };
+    let g = register_from_any_pose(&cloud.points, model, index, &opts).map_err(|e| match e {
         // The cloud was read and checked: too few usable points at the pose found means
         // the data single out no pose (a fragment the search lost), not bad input.
         mesometry_core::CoreError::InvalidInput(m) => CliError::Untrusted(format!("no pose found: {m}")),
@@ -103,28 +106,21 @@ pub fn align(
         }
         e => e.into(),
     })?;
-    if !registration.held_dofs.is_empty() {
+    if !g.registration.held_dofs.is_empty() {
         eprintln!(
             "note: {} not determined by '{}' (its shape is symmetric): held at the initial pose; they move no point off the surfaces",
-            registration.held_dofs.join(", "),
+            g.registration.held_dofs.join(", "),
             model.name
         );
     }
-    let fine_seconds = t1.elapsed().as_secs_f64();
-    let t2 = Instant::now();
-    // A start given by the user is checked too: the global search's poses are its
-    // competitors, so a start in the wrong basin (a tooth off, upside down) is caught. A
-    // model the search cannot handle leaves the ambiguity unassessed, which a warning says.
-    let searched;
-    let competitors = match &coarse {
-        Some(c) => &c.competitors[..],
-        None => {
-            searched = coarse_align(&cloud.points, model, index, &CoarseOptions::default()).map(|c| c.competitors).unwrap_or_default();
-            &searched[..]
-        }
-    };
-    let verification = verify_pose(&cloud.points, model, index, &registration, competitors, &VerifyOptions::default())?;
-    Ok(Aligned { registration, coarse_seconds, fine_seconds, verification, verify_seconds: t2.elapsed().as_secs_f64() })
+    Ok(Aligned {
+        registration: g.registration,
+        // The search made for a given start only supplies competitors: verification time.
+        coarse_seconds: if init == Init::Auto { g.coarse_seconds } else { 0.0 },
+        fine_seconds: g.fine_seconds,
+        verification: g.verification,
+        verify_seconds: g.verify_seconds + if init == Init::Auto { 0.0 } else { g.coarse_seconds },
+    })
 }
 
 /// The `"verification"` object of the command-line contract (register, compare).

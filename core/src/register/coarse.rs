@@ -192,7 +192,7 @@ pub fn coarse_align(
 
     // Stage 1: raw scores by successive halving — every candidate on the first points,
     // the better half on more — keeping the sum of squared truncated distances.
-    let keep = (4 * opts.refine).max(16);
+    let keep = (8 * opts.refine).max(32);
     // A tighter truncation for the raw poses: cheaper nearest-face queries, and the
     // candidates near the truth are within it over most of the part.
     let tau_raw = 0.4 * tau;

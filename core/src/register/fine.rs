@@ -162,7 +162,7 @@ pub struct RegisterOptions {
     /// Re-query the nearest face of every point (`ClosestFace::closest`) every this many
     /// iterations, ≥ 1; in between, points are projected onto their assigned face
     /// (`project_onto_face`). A re-query is skipped while the points have moved less than
-    /// the step tolerance (or 5 % of the robust scale) since the last one, and is always
+    /// the step tolerance (or a quarter of the robust scale) since the last one, and is always
     /// made before convergence is accepted after such a move.
     pub reassign_every: usize,
     /// What to do when the data leave a motion of the pose undetermined — a sphere's
@@ -176,7 +176,7 @@ pub struct RegisterOptions {
 }
 
 impl Default for RegisterOptions {
-    /// 100 iterations; gradient tolerance 1e-10; step tolerance 1e-4 µm (0.1 nm — with the
+    /// 100 iterations; gradient tolerance 1e-10; step tolerance 1e-3 µm (1 nm — with the
     /// quadratic convergence near the solution and the last sub-tolerance step taken, exact
     /// data come out to rounding); no correspondence limit; Huber then Tukey; a final
     /// least-squares pass; nothing locked; unit weights; re-query faces every 2 iterations.
@@ -1038,6 +1038,12 @@ pub fn register(
     }
 }
 
+/// A face re-assignment is due once the points have moved by this fraction of the robust
+/// scale since the last one. On the 670 000-point gear (σ 0.2 µm) 0.25 spares a full
+/// nearest-face pass (0.17 s of 0.6 s) that 0.05 made, and moves the pose by 0.03 µrad —
+/// 1 % of its standard uncertainty.
+const STALE_FRACTION: f64 = 0.25;
+
 /// Subsample size of the coarse level of [`register`]; clouds below four times this are
 /// registered in one level.
 const COARSE_POINTS: usize = 16_384;
@@ -1225,10 +1231,12 @@ fn solve(
             // the pose's share of the residuals is far below the scale the next inlier mask
             // is cut at; the last one to the caller's tolerance.
             let tol = if last_phase && !coarse_level { opts.step_tolerance } else { 0.01 * scale };
-            // Moves far below the noise cannot change which face is nearest in a way that
-            // matters; without noise the floor is the step tolerance itself.
+            // Moves well below the noise cannot change which face is nearest in a way that
+            // matters: a point changes face only within the move of the boundary between
+            // two faces' nearest regions, where both give it the same distance, so the
+            // cost changes at second order. Without noise the floor is the step tolerance.
             let stale = reassignments < MAX_REASSIGNMENTS
-                && motion > opts.step_tolerance.max(0.05 * if scale > scale_floor { scale } else { 0.0 });
+                && motion > opts.step_tolerance.max(STALE_FRACTION * if scale > scale_floor { scale } else { 0.0 });
             if step <= tol || grad.sqrt() <= opts.gradient_tolerance {
                 if stale {
                     evaluate(cloud, &rot_of(&rq), &t, model, &mut faces, true, dmax, &mut cur);

@@ -10,12 +10,14 @@ pub mod coarse;
 pub mod datum;
 pub mod feature_fit;
 pub mod fine;
+pub mod global;
 pub mod ppf;
 pub mod verify;
 
 pub use coarse::{coarse_align, CoarseOptions, CoarseResult, ScoredPose};
 pub use feature_fit::{datum_align_on_features, register_on_features, select_feature_points, FeatureAlignOptions, FeatureAlignment, FeatureSelection};
 pub use fine::{distance_jacobian, register, RegisterOptions, Registration, Robust, DOF_NAMES};
+pub use global::{register_from_any_pose, GlobalOptions, GlobalRegistration, Start};
 pub use ppf::{PpfModel, PpfOptions};
 pub use verify::{verify_pose, Competitor, Symmetry, Verification, VerifyOptions};
 

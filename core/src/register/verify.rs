@@ -300,8 +300,10 @@ pub fn verify_pose(
         warnings.push("no global search was made (a start was given): whether another pose fits as well is not assessed".into());
     }
     if let Some(c) = runner_up.filter(|c| c.evidence < opts.min_evidence) {
+        // Negative evidence: the competitor fits better (a start given in the wrong basin).
+        let how = if c.evidence <= -opts.min_evidence { "fits better" } else { "fits about as well" };
         warnings.push(format!(
-            "ambiguous pose: another pose {:.3}° and {:.3} µm away fits about as well (evidence z = {:.1} < {})",
+            "ambiguous pose: another pose {:.3}° and {:.3} µm away {how} (evidence z = {:.1} < {})",
             c.rotation_rad.to_degrees(),
             c.translation_um,
             c.evidence,

@@ -1,0 +1,171 @@
+//! Registration from any pose, as one call: global search, fine registration,
+//! verification — and a second look when the verification finds a better pose.
+//!
+//! The global search ([`coarse_align`]) ranks its candidates after a few cheap
+//! refinement steps on a few hundred points; a candidate in the right basin that is not
+//! yet converged there (a gear turned 0.9° from its right tooth) can score below a
+//! converged wrong twin. The verification refines every competitor on thousands of points
+//! and compares it with the winner point by point, so it sees such a pose for what it
+//! is. [`register_from_any_pose`] then registers again from the competitor that beats the
+//! winner decisively (evidence below −[`VerifyOptions::min_evidence`]) and verifies that
+//! pose against the others, the old winner among them — at most
+//! [`GlobalOptions::max_switches`] times. A start the user gives is never replaced: it is
+//! verified against the search's poses, and a better one makes it untrusted.
+use super::coarse::{coarse_align, CoarseOptions, CoarseResult, ScoredPose};
+use super::fine::{register, RegisterOptions, Registration};
+use super::verify::{verify_pose, Verification, VerifyOptions};
+use super::ClosestFace;
+use crate::error::CoreError;
+use crate::model::Model;
+use crate::Point3;
+use nalgebra::Isometry3;
+use std::time::Instant;
+
+/// Where [`register_from_any_pose`] starts.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Start {
+    /// The global search's best pose (the part may lie any way in the scanner).
+    #[default]
+    Search,
+    /// A pose given by the user (cloud → model), kept as the start; the global search
+    /// only supplies the poses it is verified against.
+    Given(Isometry3<f64>),
+}
+
+/// Options of [`register_from_any_pose`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct GlobalOptions {
+    /// Where to start.
+    pub start: Start,
+    /// The global search.
+    pub coarse: CoarseOptions,
+    /// The fine registration.
+    pub fine: RegisterOptions,
+    /// The verification.
+    pub verify: VerifyOptions,
+    /// How many times a decisively better competitor may replace the winner (default 2).
+    pub max_switches: usize,
+}
+
+impl Default for GlobalOptions {
+    /// A search start, the default search and verification, and a fine registration that
+    /// holds the motions a symmetric model leaves undetermined (as `register` and
+    /// `compare` do) rather than refusing them.
+    fn default() -> Self {
+        GlobalOptions {
+            start: Start::Search,
+            coarse: CoarseOptions::default(),
+            fine: RegisterOptions { hold_unconstrained: true, ..Default::default() },
+            verify: VerifyOptions::default(),
+            max_switches: 2,
+        }
+    }
+}
+
+/// Result of [`register_from_any_pose`].
+#[derive(Debug, Clone)]
+pub struct GlobalRegistration {
+    /// The global search; `None` when it failed for a given start (the ambiguity is then
+    /// not assessed, which the verification's warnings say).
+    pub coarse: Option<CoarseResult>,
+    /// The fine registration of the final pose.
+    pub registration: Registration,
+    /// Its verification.
+    pub verification: Verification,
+    /// How many times a better competitor replaced the winner.
+    pub switches: usize,
+    /// Seconds in the global search (for a given start too: it supplies the competitors).
+    pub coarse_seconds: f64,
+    /// Seconds in fine registration, every start together.
+    pub fine_seconds: f64,
+    /// Seconds in verification, every pose together.
+    pub verify_seconds: f64,
+}
+
+/// Registers `cloud` onto `model` (nearest-face queries by `index`) from any pose, with
+/// the verification of the result (see the [module documentation](self)).
+///
+/// Errors: those of [`coarse_align`] for a search start, of [`register`] for the first
+/// fine registration (too few usable points at the pose found: [`CoreError::InvalidInput`]),
+/// and of [`verify_pose`].
+///
+/// # Example
+/// ```
+/// use mesometry_core::exact::{exact_model_from_mesh, ExactOptions};
+/// use mesometry_core::register::{register_from_any_pose, GlobalOptions};
+/// use mesometry_core::{index::ModelIndex, sample::{sample_surface, SampleOptions}, Point3, TriMesh};
+/// use nalgebra::{Isometry3, Vector3};
+/// // A 100 × 60 × 20 µm block, its six faces made exact planes.
+/// let (a, b, c) = (100.0, 60.0, 20.0);
+/// let v = |x: f64, y: f64, z: f64| Point3::new(x, y, z);
+/// let mesh = TriMesh {
+///     vertices: vec![v(0., 0., 0.), v(a, 0., 0.), v(a, b, 0.), v(0., b, 0.), v(0., 0., c), v(a, 0., c), v(a, b, c), v(0., b, c)],
+///     triangles: vec![[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
+///                     [3, 7, 6], [3, 6, 2], [0, 4, 7], [0, 7, 3], [1, 2, 6], [1, 6, 5]],
+///     face_ids: vec![],
+/// };
+/// let (model, _) = exact_model_from_mesh(&mesh, &[], &[], "block", &ExactOptions::default()).unwrap();
+/// let index = ModelIndex::new(&model).unwrap();
+/// // Sampled on its exact faces, a quarter of it cut away, turned about a tilted axis.
+/// let truth = Isometry3::new(Vector3::new(30.0, -10.0, 5.0), Vector3::new(0.3, 1.2, 1.5));
+/// let cloud: Vec<Point3> = sample_surface(&model, &SampleOptions { spacing: 1.0, face_ids: false })
+///     .unwrap().points.into_iter().filter(|p| p.x < 75.0).map(|p| truth.inverse() * p).collect();
+/// let g = register_from_any_pose(&cloud, &model, &index, &GlobalOptions::default()).unwrap();
+/// let v = &g.verification;
+/// // The block maps onto itself under half turns: the truth or one of its twins, with
+/// // identical deviations, and the symmetries named — not an ambiguity.
+/// assert!(v.trusted && !v.ambiguous && g.registration.rms < 1e-6);
+/// let twin = g.registration.transform * truth.inverse();
+/// assert!([0.0, std::f64::consts::PI].iter().any(|a| (twin.rotation.angle() - a).abs() < 1e-9));
+/// assert!(!v.model_symmetries.is_empty());
+/// ```
+pub fn register_from_any_pose(
+    cloud: &[Point3],
+    model: &Model,
+    index: &dyn ClosestFace,
+    opts: &GlobalOptions,
+) -> Result<GlobalRegistration, CoreError> {
+    let t0 = Instant::now();
+    let (coarse, initial) = match opts.start {
+        Start::Search => {
+            let c = coarse_align(cloud, model, index, &opts.coarse)?;
+            let t = c.transform;
+            (Some(c), t)
+        }
+        // The search only supplies competitors here; a model it cannot handle leaves
+        // the ambiguity unassessed rather than failing a registration that can be made.
+        Start::Given(t) => (coarse_align(cloud, model, index, &opts.coarse).ok(), t),
+    };
+    let coarse_seconds = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let mut registration = register(cloud, index, &initial, &opts.fine)?;
+    let mut fine_seconds = t1.elapsed().as_secs_f64();
+    let no_competitors: Vec<ScoredPose> = Vec::new();
+    let mut competitors: Vec<ScoredPose> = coarse.as_ref().map_or(no_competitors, |c| c.competitors.clone());
+    let t2 = Instant::now();
+    let mut verification = verify_pose(cloud, model, index, &registration, &competitors, &opts.verify)?;
+    let mut verify_seconds = t2.elapsed().as_secs_f64();
+    let mut switches = 0;
+    while opts.start == Start::Search && switches < opts.max_switches {
+        let Some(better) = verification
+            .competitors
+            .iter()
+            .filter(|c| !c.symmetric && c.evidence <= -opts.verify.min_evidence)
+            .min_by(|a, b| a.evidence.total_cmp(&b.evidence))
+        else {
+            break;
+        };
+        let t = Instant::now();
+        let Ok(candidate) = register(cloud, index, &better.transform, &opts.fine) else { break };
+        fine_seconds += t.elapsed().as_secs_f64();
+        // The old winner becomes a competitor of the new one.
+        competitors.insert(0, ScoredPose { transform: registration.transform, score: verification.score });
+        let t = Instant::now();
+        let checked = verify_pose(cloud, model, index, &candidate, &competitors, &opts.verify)?;
+        verify_seconds += t.elapsed().as_secs_f64();
+        registration = candidate;
+        verification = checked;
+        switches += 1;
+    }
+    Ok(GlobalRegistration { coarse, registration, verification, switches, coarse_seconds, fine_seconds, verify_seconds })
+}
