@@ -12,7 +12,7 @@ mod common;
 use common::{gauss, random_rotation};
 use mesometry_cad::liga_gear;
 use mesometry_core::index::ModelIndex;
-use mesometry_core::register::{register, register_from_any_pose, CoarseOptions, GlobalOptions, RegisterOptions, Verification};
+use mesometry_core::register::{register_from_any_pose, CoarseOptions, GlobalOptions, Verification};
 use mesometry_core::sample::{sample_surface, SampleOptions};
 use mesometry_core::{Model, Point3, Vector3};
 use nalgebra::{Isometry3, Translation3};
