@@ -7,7 +7,7 @@ mod common;
 use common::{gauss, random_rotation};
 use mesometry_cad::read_step;
 use mesometry_core::index::ModelIndex;
-use mesometry_core::register::{coarse_align, register, verify_pose, ClosestFace, CoarseOptions, RegisterOptions, VerifyOptions};
+use mesometry_core::register::{register_from_any_pose, ClosestFace, CoarseOptions, GlobalOptions};
 use mesometry_core::sample::{sample_surface, SampleOptions};
 use mesometry_core::{Point3, Vector3};
 use nalgebra::{Isometry3, Translation3};
@@ -73,10 +73,10 @@ fn step_parts_with_30_percent_cut_away() {
                 .map(|p| truth.inverse() * (p + Vector3::new(gauss(&mut r), gauss(&mut r), gauss(&mut r)) * sigma))
                 .collect();
             let t = std::time::Instant::now();
-            let coarse = coarse_align(&cloud, &model, &index, &CoarseOptions { seed: trial as u64, ..Default::default() }).unwrap();
-            let fine = register(&cloud, &index, &coarse.transform, &RegisterOptions { hold_unconstrained: true, ..Default::default() }).unwrap();
+            let opts = GlobalOptions { coarse: CoarseOptions { seed: trial as u64, ..Default::default() }, ..Default::default() };
+            let g = register_from_any_pose(&cloud, &model, &index, &opts).unwrap();
             let secs = t.elapsed().as_secs_f64();
-            let v = verify_pose(&cloud, &model, &index, &fine, &coarse.competitors, &VerifyOptions::default()).unwrap();
+            let (fine, v) = (g.registration, g.verification);
             // The error motion in the model frame; right when it moves no model point by
             // more than 1e-4 of the diagonal, or when it maps the whole model onto itself
             // (a symmetric twin, whose deviations are the same).
