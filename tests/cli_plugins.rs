@@ -115,9 +115,10 @@ fn wrong_abi_and_non_plugins_are_refused() {
 /// registration settles on, the top's and the bottom's mean deviations add up to the
 /// excess thickness (each is measured along its outward normal; a small residual tilt of
 /// the fit changes each mean only at second order), and without noise both faces are
-/// flat to well under 0.1 µm (measured: 0.06 µm peak-to-valley, from a ~1e-4 rad tilt the
+/// flat to well under 0.1 µm (measured: 0.045 µm peak-to-valley, from a ~1e-4 rad tilt the
 /// least-squares fit of the asymmetric part — keyway, sidewall ends beyond the nominal
-/// faces — settles on).
+/// faces — settles on). Flank samples at a cap's nominal height are as near the cap as
+/// the flank; they stay the flank's points and out of the cap's flatness.
 fn thick_gear_scan(dir: &Path) -> PathBuf {
     let params = mesometry_cad::GearParams { thickness: 151.0, ..Default::default() };
     let model = mesometry_cad::liga_gear(&params).unwrap();
@@ -259,3 +260,4 @@ fn compare_reads_a_washer_through_the_plugin_importer() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("line 3: thickness = '15O' is not a positive length"), "{}", stderr(&o));
 }
+

@@ -81,28 +81,15 @@ fn every_point_is_counted_in_register_and_compare() {
     assert!(html.contains(&line), "report.html lacks '{line}'");
 }
 
-/// A noise-free cloud on the exact faces: every point is accounted for, and the only ones
-/// the registration leaves out are samples that stand off their own trimmed face. (The
-/// sampler projects tessellation points onto the exact surface; near a concave trim arc —
-/// a bore's rim on a cap — the chord cuts into the hole, so a few samples lie on the
-/// cap's plane outside its trim, up to the 0.05 µm chordal tolerance away from the model.
-/// Moving them onto the trim boundary is issue 11 (a), held back because it changes the
-/// registration of the thick-gear fixture in `cli_plugins.rs`.)
+/// A noise-free cloud on the exact faces: every point is accounted for, and every one
+/// is used — each sample lies on its own trimmed face (samples whose projection fell
+/// beyond a concave trim arc, where the tessellation's chord cuts into a bore, are moved
+/// onto the trim boundary by the sampler) and fits the model to rounding.
 #[test]
 fn noise_free_gear_cloud_counts_every_point() {
     let d = tempfile::tempdir().unwrap();
     let model = mesometry_cad::liga_gear(&Default::default()).unwrap();
-    let cloud = sample_surface(&model, &SampleOptions { spacing: 3.0, face_ids: true }).unwrap();
-    let ids = &cloud.scalars.iter().find(|f| f.name == "face_id").expect("face ids").values;
-    let off_trim = cloud
-        .points
-        .iter()
-        .zip(ids.iter())
-        .filter(|(p, &f)| {
-            let face = &model.faces[f as usize];
-            !face.contains_uv(face.project(p).uv)
-        })
-        .count() as u64;
+    let cloud = sample_surface(&model, &SampleOptions { spacing: 3.0, face_ids: false }).unwrap();
     let path = d.path().join("nominal.ply");
     mesometry_formats::write_cloud(&path, &PointCloud::from_points(cloud.points.clone()), &Default::default()).unwrap();
     let reg = mesometry_ok(&["register", "--cloud", s(&path), "--model", "liga-gear", "--init", "none", "--json"]);
@@ -111,5 +98,5 @@ fn noise_free_gear_cloud_counts_every_point() {
     assert_eq!(total, cloud.len() as u64, "{a}");
     let excluded: u64 = a["excluded"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
     assert_eq!(used + excluded, total, "{a}");
-    assert!(total - used <= off_trim, "{} left out, {off_trim} samples off their trimmed faces: {a}", total - used);
+    assert_eq!(used, total, "noise-free points left out: {a}");
 }

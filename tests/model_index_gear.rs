@@ -181,6 +181,59 @@ fn gear_closest_matches_brute_force_over_all_faces() {
     assert!(sign_checked > 9_000, "{sign_checked}");
 }
 
+/// Noise-free samples of the gear's exact faces — 678k at 1.5 µm, among them the cap
+/// points next to the trim arcs of the bores and cut-outs (radii ≈ 100, 150, 157 and
+/// 275 µm) — are on the model, so the nearest face is at distance zero: the index must
+/// say so for every one, and a brute force over all faces must agree on a subset.
+///
+/// Bound 1e-9 µm: a sample is a closed-form foot point or trim boundary point (a cos/sin
+/// evaluation) on coordinates of ≤ 700 µm, so its distance to its own face is a few ulps
+/// of 700 µm, ~1e-13 µm; 1e-9 µm is the bound the index promises (module tests) and is
+/// 10⁷ times below the chord sag (τ = 0.05 µm) that a sample off its face's trim shows.
+#[test]
+fn gear_surface_samples_are_at_distance_zero() {
+    let model = liga_gear(&Default::default()).unwrap();
+    let index = ModelIndex::new(&model).unwrap();
+    let cloud = sample_surface(&model, &SampleOptions { spacing: 1.5, face_ids: true }).unwrap();
+    let ids = &cloud.scalars.iter().find(|s| s.name == "face_id").unwrap().values;
+    assert!(cloud.len() > 670_000, "{}", cloud.len());
+    let worst: Vec<(Point3, usize, f64, f64, u32)> = cloud
+        .points
+        .par_iter()
+        .zip(ids.par_iter())
+        .filter_map(|(p, &f)| {
+            let own = &model.faces[f as usize];
+            let pr = own.project(p);
+            // The truth, from the face alone: on its surface, and inside its trim or on the
+            // trim's boundary (closed-form distance in 3-D).
+            let off_trim = if own.contains_uv(pr.uv) { 0.0 } else { boundary_distance(own, p) };
+            let c = index.closest(p, f64::INFINITY).expect("no limit");
+            let bad = pr.signed_distance.abs() > 1e-9 || off_trim > 1e-9 || c.signed_distance.abs() > 1e-9;
+            bad.then_some((*p, f as usize, pr.signed_distance.abs().max(off_trim), c.signed_distance, c.face))
+        })
+        .collect();
+    assert!(
+        worst.is_empty(),
+        "{} samples are not at distance 0, e.g. {:?} (point, own face, its distance to the own face, index distance, index face)",
+        worst.len(),
+        &worst[..worst.len().min(5)]
+    );
+    // Brute force over all faces on every 40th sample: nearest distance 0 as well, so the
+    // index's face is the brute force's or one at equal distance (within rounding).
+    let checked = cloud
+        .points
+        .par_iter()
+        .step_by(40)
+        .map_init(Vec::new, |order, p| {
+            let (d_bf, f_bf) = brute_force(&model, p, order);
+            let c = index.closest(p, f64::INFINITY).unwrap();
+            assert!(d_bf <= 1e-9, "{p:?}: brute force finds face {f_bf} at {d_bf}");
+            assert!((c.signed_distance.abs() - d_bf).abs() <= 1e-9, "{p:?}: index face {} at {}, brute force face {f_bf} at {d_bf}", c.face, c.signed_distance);
+        })
+        .count();
+    assert!(checked > 16_000, "{checked}");
+}
+
 #[test]
 fn drafted_gear_closest_is_the_minimum_over_all_faces() {
     // Drafts turn the hubs and fillets into cones with polyline trims (their boundary

@@ -408,3 +408,4 @@ fn partial_scan_export() {
     std::fs::write(dir.join("ours.json"), serde_json::to_string_pretty(&ours).unwrap()).unwrap();
 }
 
+

@@ -196,6 +196,63 @@ pub fn point_deviations(points: &[Point3], index: &dyn ClosestFace, max_distance
         .collect()
 }
 
+/// Signed normal deviation of every point (model frame) on the face the registration
+/// assigned it to (`faces`, [`crate::register::Registration::faces`], one per point):
+/// its projection onto that face — exactly the residual the registration measured it
+/// with, so that the registration's inlier flags and the deviations speak of the same
+/// correspondence. A point exactly on an edge (the foot of a sidewall point at the height
+/// of the cap it meets) is equally near both faces; a fresh nearest-face query may pick
+/// the other one, where the registration's inlier test never judged it. Points without
+/// an assigned face (none within reach, beyond a face's edge) get the nearest face within
+/// `max_distance` as in [`point_deviations`]. Use it only at the registration's own pose.
+///
+/// # Example
+/// ```
+/// use mesometry_core::deviation::{point_deviations, point_deviations_on_faces};
+/// use mesometry_core::index::ModelIndex;
+/// use mesometry_core::{Face, Model, Plane, Point3, Trim, TriMesh, Vector3};
+/// // One 10 × 10 µm square face in z = 0.
+/// let plane = Plane::try_new(Point3::origin(), Vector3::z()).unwrap();
+/// let mesh = TriMesh {
+///     vertices: vec![Point3::new(0., 0., 0.), Point3::new(10., 0., 0.), Point3::new(10., 10., 0.), Point3::new(0., 10., 0.)],
+///     triangles: vec![[0, 1, 2], [0, 2, 3]],
+///     face_ids: vec![0, 0],
+/// };
+/// let face = Face::new(plane, false, Trim::Rect { u: [0., 10.], v: [0., 10.] }, None);
+/// let model = Model { name: "square".into(), units: Default::default(), faces: vec![face],
+///                     features: vec![], mesh, chordal_tolerance: 0.0, analyses: vec![] };
+/// let index = ModelIndex::new(&model).unwrap();
+/// let pts = [Point3::new(3.0, 4.0, 0.5), Point3::new(5.0, 5.0, -2.0)];
+/// let on = point_deviations_on_faces(&pts, &index, &[Some(0), None], f64::INFINITY);
+/// let fresh = point_deviations(&pts, &index, f64::INFINITY);
+/// assert_eq!(on, fresh); // one face: the assigned one is the nearest
+/// assert!((on[0].unwrap().signed_distance - 0.5).abs() < 1e-12);
+/// ```
+pub fn point_deviations_on_faces(
+    points: &[Point3],
+    index: &dyn ClosestFace,
+    faces: &[Option<u32>],
+    max_distance: f64,
+) -> Vec<Option<Correspondence>> {
+    let nf = index.face_count();
+    points
+        .par_iter()
+        .enumerate()
+        .with_min_len(256)
+        .map(|(i, p)| {
+            if !p.iter().all(|c| c.is_finite()) {
+                return None;
+            }
+            match faces.get(i).copied().flatten().filter(|&f| (f as usize) < nf) {
+                Some(f) => Some(index.project_onto_face(f, p))
+                    .filter(|c| c.signed_distance.is_finite() && c.signed_distance.abs() <= max_distance),
+                None => index.closest(p, max_distance),
+            }
+            .filter(|c| c.signed_distance.is_finite())
+        })
+        .collect()
+}
+
 /// The deviation statistics of correspondences `corr` (from [`point_deviations`]) on
 /// `model`: overall, per feature and per face.
 ///

@@ -15,7 +15,7 @@ use crate::report::{
     write_report, AlignmentSummary, CompareReport, RegistrationSummary, ReportInputs, ReportSection, Timing, TransformUncertainty,
 };
 use clap::Args;
-use mesometry_core::deviation::{point_deviations, summarize, PointAccounting};
+use mesometry_core::deviation::{point_deviations, point_deviations_on_faces, summarize, PointAccounting};
 use mesometry_core::index::ModelIndex;
 use mesometry_core::register::fine::Registration;
 use mesometry_core::register::Correspondence;
@@ -270,9 +270,16 @@ pub fn compare_cloud(
     let normals = cloud.normals.as_ref().map(|ns| ns.iter().map(|n| tr.rotation * n).collect());
     let cloud_model_frame = PointCloud { points, normals, scalars: cloud.scalars.clone() };
     // Deviations of every point; the statistics count the registration's inliers, so
-    // particles and missing data do not bias them.
+    // particles and missing data do not bias them. At the best-fit pose each point is
+    // measured on the face the registration judged it on, so that its inlier flag and its
+    // deviation belong to one correspondence (an edge point equally near two faces would
+    // otherwise be a sidewall inlier counted on the cap); a datum pose is a new pose.
     let reach = max_distance.unwrap_or(f64::INFINITY);
-    let deviations = point_deviations(&cloud_model_frame.points, &index, reach);
+    let deviations = if *alignment == Alignment::BestFit {
+        point_deviations_on_faces(&cloud_model_frame.points, &index, &reg.faces, reach)
+    } else {
+        point_deviations(&cloud_model_frame.points, &index, reach)
+    };
     let deviation = summarize(model, &deviations, Some(&reg.inlier));
     let point_accounting = PointAccounting::of_deviations(&cloud_model_frame.points, &deviations, Some(&reg.exclusions));
     timings.push(Timing { stage: "deviations".into(), seconds: t.elapsed().as_secs_f64() });

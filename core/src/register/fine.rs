@@ -726,6 +726,41 @@ fn evaluate(
     );
 }
 
+/// A new face assignment ([`evaluate`] with `assign`) inside a phase. When the phase
+/// works on an inlier mask (the final least-squares pass), a point that changes face is
+/// judged anew, against its new face's population at the mask's cut-off: an edge point
+/// equally near a sidewall and a cap, an inlier of the sidewall, must not enter the pass
+/// as an inlier of the cap where it stands off the cap's population (a gear 1 µm thicker
+/// than drawn: a flank point at the cap's nominal height, 0.5 µm under the as-built cap,
+/// made the cap's peak-to-valley 0.52 µm instead of 0.04 µm).
+#[allow(clippy::too_many_arguments)]
+fn reassign(
+    cloud: &[Point3],
+    rot: &Matrix3<f64>,
+    t: &Vector3,
+    model: &dyn ClosestFace,
+    faces: &mut [Option<u32>],
+    dmax: f64,
+    out: &mut [Pt],
+    mask: Option<(&mut Vec<bool>, f64)>,
+    ctx: &Ctx,
+    scale_floor: f64,
+) {
+    let Some((mask, cut)) = mask else {
+        evaluate(cloud, rot, t, model, faces, true, dmax, out);
+        return;
+    };
+    let before = faces.to_vec();
+    evaluate(cloud, rot, t, model, faces, true, dmax, out);
+    let pop = population(out, faces, model.face_count(), None, ctx, scale_floor);
+    for (i, (old, new)) in before.iter().zip(faces.iter()).enumerate() {
+        if old != new {
+            let p = &out[i];
+            mask[i] = p.counted && p.r.abs() <= dmax && pop.centred(p, *new).abs() <= cut;
+        }
+    }
+}
+
 /// `[v]ₓ`.
 fn skew(v: &Vector3) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
@@ -1128,6 +1163,8 @@ fn solve(
     }
 
     let mut mask: Option<Vec<bool>> = None;
+    // The cut-off the mask was drawn at, to judge points that change face later.
+    let mut mask_cut: Option<f64> = None;
     let mut iterations = 0usize;
     let mut converged = false;
     let mut lambda = 1e-4;
@@ -1145,6 +1182,7 @@ fn solve(
             // Inliers of the previous robust phase, at its final scale, each measured from
             // its own face's population.
             let cut = ml.cutoff() * scale;
+            mask_cut = Some(cut);
             let pop = population(&cur, &faces, nf, None, &ctx, scale_floor);
             mask = Some(
                 cur.iter()
@@ -1239,7 +1277,7 @@ fn solve(
                 && motion > opts.step_tolerance.max(STALE_FRACTION * if scale > scale_floor { scale } else { 0.0 });
             if step <= tol || grad.sqrt() <= opts.gradient_tolerance {
                 if stale {
-                    evaluate(cloud, &rot_of(&rq), &t, model, &mut faces, true, dmax, &mut cur);
+                    reassign(cloud, &rot_of(&rq), &t, model, &mut faces, dmax, &mut cur, mask.as_mut().zip(mask_cut), &ctx, scale_floor);
                     motion = 0.0;
                     since_assign = 0;
                     reassignments += 1;
@@ -1261,7 +1299,7 @@ fn solve(
                 continue 'phases;
             }
             if since_assign >= opts.reassign_every && stale {
-                evaluate(cloud, &rot_of(&rq), &t, model, &mut faces, true, dmax, &mut cur);
+                reassign(cloud, &rot_of(&rq), &t, model, &mut faces, dmax, &mut cur, mask.as_mut().zip(mask_cut), &ctx, scale_floor);
                 motion = 0.0;
                 since_assign = 0;
                 reassignments += 1;
