@@ -6,7 +6,9 @@
 //!
 //! The sweep over many poses that BENCHMARKS.md reports is the ignored test
 //! `partial_scan_sweep` (`TRIALS=100 CASE=cut25 cargo test --release --test
-//! register_partial_gear -- --ignored --nocapture`).
+//! register_partial_gear -- --ignored --nocapture`; CASE one of complete, cut25, cut50,
+//! view, particles, fragment, or mixed — each trial's case drawn at random; SPACING in
+//! µm, default 1.5; SEED).
 mod common;
 
 use common::{gauss, random_rotation};
@@ -25,6 +27,8 @@ use std::time::Instant;
 /// What is done to the nominal samples before the pose is applied.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Case {
+    /// The whole part, no outliers.
+    Complete,
     /// A quarter of the part cut away by a plane along the axis, 10 % outliers.
     Cut25,
     /// Half cut away, 20 % outliers.
@@ -74,6 +78,7 @@ fn scan(g: &Gear, case: Case, r: &mut ChaCha8Rng) -> Scan {
         g.points.iter().filter(|p| (*p - centre).dot(&dir) < limit).copied().collect()
     };
     let (mut pts, outliers) = match case {
+        Case::Complete => (g.points.clone(), 0.0),
         Case::Cut25 => (cut(0.25, r), 0.10),
         Case::Cut50 => (cut(0.5, r), 0.20),
         Case::SingleView => {
@@ -207,7 +212,7 @@ fn partial_scans_land_on_the_right_pose_and_are_trusted() {
     // 19 µm and the verification on ≤ 4·10⁴ points, so density beyond this changes little.
     let g = gear(4.0);
     let mut r = ChaCha8Rng::seed_from_u64(1111);
-    for case in [Case::Cut25, Case::SingleView, Case::Particles] {
+    for case in [Case::Complete, Case::Cut25, Case::SingleView, Case::Particles] {
         for trial in 0..4 {
             let s = scan(&g, case, &mut r);
             let o = align(&g, &s, trial);
@@ -253,11 +258,12 @@ fn partial_scan_sweep() {
         Ok("view") => Case::SingleView,
         Ok("particles") => Case::Particles,
         Ok("fragment") => Case::Fragment,
+        Ok("complete") => Case::Complete,
         Ok("mixed") => Case::Cut25, // drawn per trial below
         _ => Case::Cut25,
     };
     let mixed = std::env::var("CASE").as_deref() == Ok("mixed");
-    let all = [Case::Cut25, Case::Cut50, Case::SingleView, Case::Particles, Case::Fragment];
+    let all = [Case::Complete, Case::Cut25, Case::Cut50, Case::SingleView, Case::Particles, Case::Fragment];
     let mut per_case: std::collections::BTreeMap<String, [[usize; 2]; 2]> = Default::default();
     let g = gear(env("SPACING", 1.5));
     let mut r = ChaCha8Rng::seed_from_u64(env("SEED", 11.0) as u64);
@@ -407,5 +413,6 @@ fn partial_scan_export() {
     std::fs::write(dir.join("truth.json"), serde_json::to_string_pretty(&truths).unwrap()).unwrap();
     std::fs::write(dir.join("ours.json"), serde_json::to_string_pretty(&ours).unwrap()).unwrap();
 }
+
 
 

@@ -395,6 +395,7 @@ impl PpfModel {
         let nb = self.opts.alpha_bins;
         let m = self.samples.len();
         let bin_width = TAU / nb as f64;
+        let per_bin = 1.0 / bin_width;
         let refs: Vec<usize> = (0..scene.len()).step_by(self.opts.reference_stride).collect();
         let mut votes: Vec<(u32, Isometry3<f64>)> = refs
             .par_iter()
@@ -417,8 +418,14 @@ impl PpfModel {
                         for (flip, fr) in frames.iter().enumerate() {
                             let alpha_s = alpha_of(&(fr * d));
                             for &(i, alpha_m) in &self.entries[a..b] {
-                                let al = (alpha_m as f64 - alpha_s).rem_euclid(TAU);
-                                let bin = ((al / bin_width) as usize).min(nb - 1);
+                                // Both angles lie in (−π, π], their difference in (−2π, 2π):
+                                // one conditional turn wraps it, sparing a floating-point
+                                // remainder in the innermost loop (its largest cost).
+                                let mut al = alpha_m as f64 - alpha_s;
+                                if al < 0.0 {
+                                    al += TAU;
+                                }
+                                let bin = ((al * per_bin) as usize).min(nb - 1);
                                 let slot = (i as usize * 2 + flip) * nb + bin;
                                 if acc[slot] == 0 {
                                     touched.push(slot as u32);
