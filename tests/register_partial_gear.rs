@@ -235,6 +235,31 @@ fn half_scans_are_right_or_flagged_never_silently_wrong() {
     }
 }
 
+/// A half gear on which the global search ranks the flipped twin first: the candidate in
+/// the right basin is still 0.9° off after the search's few refinement steps and scores
+/// worse. The verification refines it on thousands of points, finds it better by
+/// z ≈ 25, and `register_from_any_pose` re-registers from it: right and trusted. Without
+/// the second look (`max_switches: 0`) the same scan ends on the flipped twin, flagged
+/// ambiguous — so this scan keeps exercising the switch (trial 42 of the half-cut sweep
+/// with seed 1000 at 4 µm, where it was found).
+#[test]
+fn a_better_competitor_replaces_the_winner() {
+    let g = gear(4.0);
+    let mut r = ChaCha8Rng::seed_from_u64(1000);
+    let mut s = scan(&g, Case::Cut50, &mut r);
+    for _ in 0..42 {
+        s = scan(&g, Case::Cut50, &mut r);
+    }
+    let o = align(&g, &s, 42);
+    println!("with the second look: {}", describe(&o));
+    assert!(right(&o) && o.verification.trusted, "{}", describe(&o));
+    let opts = GlobalOptions { coarse: CoarseOptions { seed: 42, ..Default::default() }, max_switches: 0, ..Default::default() };
+    let once = register_from_any_pose(&s.cloud, &g.model, &g.index, &opts).unwrap();
+    let err = once.registration.transform.rotation.angle_to(&s.truth.rotation);
+    println!("without: {err:.3} rad off, trusted {}, warnings {:?}", once.verification.trusted, once.verification.warnings);
+    assert!(err > 0.1 && !once.verification.trusted, "the search alone now finds this pose: pick another scan for this test");
+}
+
 #[test]
 fn a_fragment_of_the_top_face_is_not_trusted() {
     let g = gear(2.0);
