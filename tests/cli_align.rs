@@ -105,6 +105,9 @@ fn compare_on_datum_features_measures_the_others_from_them() {
     assert!(mean("bottom").abs() < 1e-6, "bottom {}", mean("bottom"));
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out_dir.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["registration"]["alignment"]["features"][1], "keyway flat");
+    // The HTML report says what set the pose.
+    let html = std::fs::read_to_string(out_dir.join("report.html")).unwrap();
+    assert!(html.contains("Alignment: <b>features</b> on bottom, keyway flat, inner hub"), "report.html lacks the alignment");
 }
 
 /// Bad `--align` values exit 2 with a message naming the problem: a syntax error (clap,

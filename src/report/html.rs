@@ -315,7 +315,16 @@ pub fn page(
     );
 
     // Registration.
-    o += "<h2>Registration</h2>\n<table><caption>Transform cloud → model, p′ = R·p + t (row-major, µm).</caption>\n";
+    o += "<h2>Registration</h2>\n";
+    // What set the pose: the whole cloud, or datum/feature alignment on named features.
+    let al = &reg.alignment;
+    let _ = writeln!(
+        o,
+        "<p>Alignment: <b>{}</b>{}</p>",
+        escape(if al.method.is_empty() { "best-fit" } else { &al.method }),
+        if al.features.is_empty() { String::new() } else { format!(" on {}", escape(&al.features.join(", "))) }
+    );
+    o += "<table><caption>Transform cloud → model, p′ = R·p + t (row-major, µm).</caption>\n";
     for row in &reg.transform {
         o += "<tr>";
         for v in row {
