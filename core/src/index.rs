@@ -618,7 +618,7 @@ impl ClosestFace for ModelIndex {
 
 /// A face's trim prepared for containment and nearest-boundary queries.
 #[derive(Debug, Clone)]
-enum TrimIndex {
+pub(crate) enum TrimIndex {
     /// `u × v` rectangle; `full_u` when it spans a whole period of a periodic u (its u
     /// sides are then the seam, not boundary).
     Rect { u: [f64; 2], v: [f64; 2], full_u: bool },
@@ -629,7 +629,7 @@ enum TrimIndex {
 }
 
 impl TrimIndex {
-    fn new(face: &Face) -> Result<TrimIndex, CoreError> {
+    pub(crate) fn new(face: &Face) -> Result<TrimIndex, CoreError> {
         let period = face.surface.u_period();
         Ok(match &face.trim {
             Trim::Rect { u, v } => {
@@ -655,7 +655,7 @@ impl TrimIndex {
 
     /// The period-shifted copy of `uv` that lies inside the trim, if any — the same
     /// shifts and the same membership rule as [`Trim::contains`].
-    fn locate(&self, uv: [f64; 2], period: Option<f64>) -> Option<[f64; 2]> {
+    pub(crate) fn locate(&self, uv: [f64; 2], period: Option<f64>) -> Option<[f64; 2]> {
         let ks: &[f64] = if period.is_some() { &[0.0, -1.0, 1.0, -2.0, 2.0] } else { &[0.0] };
         let per = period.unwrap_or(0.0);
         ks.iter().map(|k| [uv[0] + k * per, uv[1]]).find(|q| match self {
@@ -904,7 +904,7 @@ const REF_FRACTION: [f64; 2] = [0.414_213_562_373_095_1, 0.577_215_664_901_532_9
 /// stepping left with the crossings between neighbouring reference points — the same
 /// +u ray test as [`Trim::contains`], evaluated incrementally.
 #[derive(Debug, Clone)]
-struct CurveGrid {
+pub(crate) struct CurveGrid {
     curves: Vec<TrimCurve>,
     lo: [f64; 2],
     cell: [f64; 2],

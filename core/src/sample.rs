@@ -3,6 +3,7 @@
 use crate::cloud::{PointCloud, ScalarField};
 use crate::error::CoreError;
 use crate::face::Face;
+use crate::index::TrimIndex;
 use crate::model::Model;
 use crate::surface::Surface;
 use crate::{Point3, Vector3};
@@ -69,6 +70,9 @@ pub fn sample_surface(model: &Model, opts: &SampleOptions) -> Result<PointCloud,
     const G: f64 = 1.324_717_957_244_746;
     const A1: f64 = 1.0 / G;
     const A2: f64 = 1.0 / (G * G);
+    // Containment through the index's trim structures: a cap of the gear has thousands
+    // of trim curves, which a direct winding test would visit for every sample.
+    let trims = model.faces.iter().map(TrimIndex::new).collect::<Result<Vec<_>, _>>()?;
     let mut points = Vec::with_capacity(expected as usize + 16);
     let mut normals = Vec::with_capacity(expected as usize + 16);
     let mut ids = Vec::new();
@@ -88,7 +92,7 @@ pub fn sample_surface(model: &Model, opts: &SampleOptions) -> Result<PointCloud,
                 (r1, r2) = (1.0 - r1, 1.0 - r2);
             }
             let q: Point3 = a + (b - a) * r1 + (c - a) * r2;
-            let (point, normal) = on_trimmed_face(face, &q);
+            let (point, normal) = on_trimmed_face(face, &trims[face_index], &q);
             points.push(point);
             normals.push(normal);
             if opts.face_ids {
@@ -110,9 +114,9 @@ pub fn sample_surface(model: &Model, opts: &SampleOptions) -> Result<PointCloud,
 /// surface but off the face. Such a sample would stand up to τ off the model's nearest
 /// exact point (the neighbouring wall or the edge), not on it. For a plane the parameter
 /// plane is isometric, so the boundary point is also the nearest one of the face in 3-D.
-fn on_trimmed_face(face: &Face, q: &Point3) -> (Point3, Vector3) {
+fn on_trimmed_face(face: &Face, trim: &TrimIndex, q: &Point3) -> (Point3, Vector3) {
     let pr = face.project(q);
-    if face.contains_uv(pr.uv) || !pr.uv.iter().all(|x| x.is_finite()) {
+    if !pr.uv.iter().all(|x| x.is_finite()) || trim.locate(pr.uv, face.surface.u_period()).is_some() {
         return (pr.foot_point, pr.normal);
     }
     let uv = face.trim.nearest_boundary(pr.uv, face.surface.u_period());
