@@ -235,29 +235,30 @@ fn half_scans_are_right_or_flagged_never_silently_wrong() {
     }
 }
 
-/// A half gear on which the global search ranks the flipped twin first: the candidate in
-/// the right basin is still 0.9° off after the search's few refinement steps and scores
-/// worse. The verification refines it on thousands of points, finds it better by
-/// z ≈ 25, and `register_from_any_pose` re-registers from it: right and trusted. Without
-/// the second look (`max_switches: 0`) the same scan ends on the flipped twin, flagged
-/// ambiguous — so this scan keeps exercising the switch (trial 42 of the half-cut sweep
-/// with seed 1000 at 4 µm, where it was found).
+/// A search that misses the right pose but finds its twin must not hand the twin over as
+/// trusted. Half the gear with 20 % outliers, the search crippled to score its candidates
+/// on 64 points: it ranks a wrong pose first, the verification finds the flipped twin
+/// (3.14 rad off) decisively better among the search's poses, and without the twins of
+/// the model's near-symmetries as competitors (`max_near_symmetries: 0`) that twin is
+/// trusted — it beats the other wrong candidates by z > 5. With them it is right or
+/// flagged.
 #[test]
-fn a_better_competitor_replaces_the_winner() {
+fn a_twin_found_instead_of_the_pose_is_not_trusted() {
     let g = gear(4.0);
-    let mut r = ChaCha8Rng::seed_from_u64(1000);
-    let mut s = scan(&g, Case::Cut50, &mut r);
-    for _ in 0..42 {
-        s = scan(&g, Case::Cut50, &mut r);
-    }
-    let o = align(&g, &s, 42);
-    println!("with the second look: {}", describe(&o));
-    assert!(right(&o) && o.verification.trusted, "{}", describe(&o));
-    let opts = GlobalOptions { coarse: CoarseOptions { seed: 42, ..Default::default() }, max_switches: 0, ..Default::default() };
-    let once = register_from_any_pose(&s.cloud, &g.model, &g.index, &opts).unwrap();
-    let err = once.registration.transform.rotation.angle_to(&s.truth.rotation);
-    println!("without: {err:.3} rad off, trusted {}, warnings {:?}", once.verification.trusted, once.verification.warnings);
-    assert!(err > 0.1 && !once.verification.trusted, "the search alone now finds this pose: pick another scan for this test");
+    let mut r = ChaCha8Rng::seed_from_u64(77);
+    let _ = scan(&g, Case::Cut50, &mut r);
+    let s = scan(&g, Case::Cut50, &mut r);
+    let coarse = CoarseOptions { seed: 1, samples: 64, ..Default::default() };
+    let bare = GlobalOptions { coarse, max_near_symmetries: 0, ..Default::default() };
+    let o = register_from_any_pose(&s.cloud, &g.model, &g.index, &bare).unwrap();
+    let err = o.registration.transform.rotation.angle_to(&s.truth.rotation);
+    println!("bare: {err:.3} rad off, trusted {}", o.verification.trusted);
+    assert!(err > 3.0 && o.verification.trusted, "the crippled search no longer trusts the twin: pick another scan for this test");
+    let o = register_from_any_pose(&s.cloud, &g.model, &g.index, &GlobalOptions { coarse, ..Default::default() }).unwrap();
+    let err = o.registration.transform.rotation.angle_to(&s.truth.rotation);
+    let tr = (o.registration.transform.translation.vector - s.truth.translation.vector).norm();
+    println!("guarded: {err:.2e} rad, {tr:.4} µm off, trusted {}, switches {}, warnings {:?}", o.verification.trusted, o.switches, o.verification.warnings);
+    assert!((err < 50e-6 && tr < 0.1) || !o.verification.trusted, "a wrong pose is trusted");
 }
 
 #[test]
@@ -438,6 +439,8 @@ fn partial_scan_export() {
     std::fs::write(dir.join("truth.json"), serde_json::to_string_pretty(&truths).unwrap()).unwrap();
     std::fs::write(dir.join("ours.json"), serde_json::to_string_pretty(&ours).unwrap()).unwrap();
 }
+
+
 
 
 

@@ -131,6 +131,23 @@ pub fn coarse_align(
     index: &dyn ClosestFace,
     opts: &CoarseOptions,
 ) -> Result<CoarseResult, CoreError> {
+    let ppf = match &opts.point_pairs {
+        Some(po) => PpfModel::new(model, po).ok(),
+        None => None,
+    };
+    coarse_align_with(cloud, model, index, ppf.as_ref(), opts)
+}
+
+/// [`coarse_align`] with the model's point-pair table built by the caller (`None`: no
+/// point-pair candidates; [`CoarseOptions::point_pairs`] is then not consulted), so
+/// that one table serves several searches of the same model.
+pub fn coarse_align_with(
+    cloud: &[Point3],
+    model: &Model,
+    index: &dyn ClosestFace,
+    ppf: Option<&PpfModel>,
+    opts: &CoarseOptions,
+) -> Result<CoarseResult, CoreError> {
     validate(cloud, model, index, opts)?;
     let (area, model_centroid, model_cov) = area_moments(&model.mesh, |_| true);
     if !(area > 0.0) {
@@ -165,8 +182,8 @@ pub fn coarse_align(
     // centroid and axes (a partial or cluttered scan). A model too small or too curved
     // for oriented samples leaves the principal-axes candidates alone.
     let mut point_pair_candidates = 0;
-    if let Some(po) = &opts.point_pairs {
-        if let Ok(ppf) = PpfModel::new(model, po) {
+    {
+        if let Some(ppf) = ppf {
             let hyps = ppf.hypotheses(cloud);
             let before = candidates.len();
             candidates.extend(hyps.iter().map(|h| h.transform));

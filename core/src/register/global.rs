@@ -11,7 +11,9 @@
 //! pose against the others, the old winner among them — at most
 //! [`GlobalOptions::max_switches`] times. A start the user gives is never replaced: it is
 //! verified against the search's poses, and a better one makes it untrusted.
-use super::coarse::{coarse_align, CoarseOptions, CoarseResult, ScoredPose};
+use super::coarse::{coarse_align_with, CoarseOptions, CoarseResult, ScoredPose};
+use super::ppf::{PpfModel, PpfOptions};
+use crate::sample::{sample_surface, SampleOptions};
 use super::fine::{register, RegisterOptions, Registration};
 use super::verify::{verify_pose, Verification, VerifyOptions};
 use super::ClosestFace;
@@ -45,6 +47,9 @@ pub struct GlobalOptions {
     pub verify: VerifyOptions,
     /// How many times a decisively better competitor may replace the winner (default 2).
     pub max_switches: usize,
+    /// How many of the model's near-symmetries (see [`near_symmetries`]) give the winner
+    /// twins to compete with (default 6; 0 = none).
+    pub max_near_symmetries: usize,
 }
 
 impl Default for GlobalOptions {
@@ -58,6 +63,7 @@ impl Default for GlobalOptions {
             fine: RegisterOptions { hold_unconstrained: true, ..Default::default() },
             verify: VerifyOptions::default(),
             max_switches: 2,
+            max_near_symmetries: 6,
         }
     }
 }
@@ -126,15 +132,17 @@ pub fn register_from_any_pose(
     opts: &GlobalOptions,
 ) -> Result<GlobalRegistration, CoreError> {
     let t0 = Instant::now();
+    // One point-pair table for the search and the model's near-symmetries.
+    let ppf = opts.coarse.point_pairs.as_ref().and_then(|po| PpfModel::new(model, po).ok());
     let (coarse, initial) = match opts.start {
         Start::Search => {
-            let c = coarse_align(cloud, model, index, &opts.coarse)?;
+            let c = coarse_align_with(cloud, model, index, ppf.as_ref(), &opts.coarse)?;
             let t = c.transform;
             (Some(c), t)
         }
         // The search only supplies competitors here; a model it cannot handle leaves
         // the ambiguity unassessed rather than failing a registration that can be made.
-        Start::Given(t) => (coarse_align(cloud, model, index, &opts.coarse).ok(), t),
+        Start::Given(t) => (coarse_align_with(cloud, model, index, ppf.as_ref(), &opts.coarse).ok(), t),
     };
     let coarse_seconds = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
@@ -143,6 +151,20 @@ pub fn register_from_any_pose(
     let no_competitors: Vec<ScoredPose> = Vec::new();
     let mut competitors: Vec<ScoredPose> = coarse.as_ref().map_or(no_competitors, |c| c.competitors.clone());
     let t2 = Instant::now();
+    // The winner's twins under the model's near-symmetries compete too: a search that
+    // missed the right pose but found its twin (the gear upside down, one web arm on)
+    // would otherwise see the twin win against poses that are merely worse.
+    let near = match &ppf {
+        Some(p) => near_symmetries_with(model, index, p, opts.max_near_symmetries),
+        None => Vec::new(),
+    };
+    let twins = |w: &Isometry3<f64>| -> Vec<ScoredPose> {
+        near.iter()
+            .flat_map(|s| [s * w, s.inverse() * w])
+            .map(|transform| ScoredPose { transform, score: f64::INFINITY })
+            .collect()
+    };
+    competitors.extend(twins(&registration.transform));
     let mut verification = verify_pose(cloud, model, index, &registration, &competitors, &opts.verify)?;
     let mut verify_seconds = t2.elapsed().as_secs_f64();
     let mut switches = 0;
@@ -158,8 +180,10 @@ pub fn register_from_any_pose(
         let t = Instant::now();
         let Ok(candidate) = register(cloud, index, &better.transform, &opts.fine) else { break };
         fine_seconds += t.elapsed().as_secs_f64();
-        // The old winner becomes a competitor of the new one.
+        // The old winner becomes a competitor of the new one, and so do the new one's
+        // twins.
         competitors.insert(0, ScoredPose { transform: registration.transform, score: verification.score });
+        competitors.extend(twins(&candidate.transform));
         let t = Instant::now();
         let checked = verify_pose(cloud, model, index, &candidate, &competitors, &opts.verify)?;
         verify_seconds += t.elapsed().as_secs_f64();
@@ -168,4 +192,64 @@ pub fn register_from_any_pose(
         switches += 1;
     }
     Ok(GlobalRegistration { coarse, registration, verification, switches, coarse_seconds, fine_seconds, verify_seconds })
+}
+
+/// Motions of the model frame that map most of the model's surface — but not
+/// necessarily all — onto itself: the gear turned by one web arm, or upside down, fits
+/// itself but for its keyway. A scan that covers the parts where such a twin differs
+/// only partly (half the gear cut away) leaves the global search two near-equal poses;
+/// these motions name where to look. Found by registering the model onto itself: the
+/// point-pair votes of its own exact samples, each refined on them; kept are the
+/// distinct motions (not the identity) under which at least 60 % of the samples stay
+/// within 0.2 % of the diagonal of the surface, best first, at most `max`. Exact
+/// symmetries are among them (the verification names those as such). Empty for a
+/// model point-pair voting cannot handle.
+pub fn near_symmetries(model: &Model, index: &dyn ClosestFace, max: usize) -> Vec<Isometry3<f64>> {
+    match PpfModel::new(model, &PpfOptions::default()) {
+        Ok(ppf) => near_symmetries_with(model, index, &ppf, max),
+        Err(_) => Vec::new(),
+    }
+}
+
+/// [`near_symmetries`] with the model's point-pair table built by the caller.
+pub fn near_symmetries_with(model: &Model, index: &dyn ClosestFace, ppf: &PpfModel, max: usize) -> Vec<Isometry3<f64>> {
+    if max == 0 {
+        return Vec::new();
+    }
+    let Some((lo, hi)) = model.mesh.bounds() else { return Vec::new() };
+    let diag = (hi - lo).norm();
+    let area = model.mesh.area();
+    if !(diag > 0.0 && area > 0.0) {
+        return Vec::new();
+    }
+    let Ok(own) = sample_surface(model, &SampleOptions { spacing: (area / 20_000.0).sqrt(), face_ids: false }) else {
+        return Vec::new();
+    };
+    let sub: Vec<Point3> = own.points.iter().step_by((own.points.len() / 800).max(1)).copied().collect();
+    let tau = 0.002 * diag;
+    let same = |a: &Isometry3<f64>, b: &Isometry3<f64>| {
+        a.rotation.angle_to(&b.rotation) < 2f64.to_radians() && (a.translation.vector - b.translation.vector).norm() < 0.01 * diag
+    };
+    let refine = RegisterOptions { max_iterations: 8, hold_unconstrained: true, final_least_squares: false, ..Default::default() };
+    let mut found: Vec<(f64, Isometry3<f64>)> = Vec::new();
+    // The model's own samples are exact: a few references and a dozen hypotheses,
+    // each briefly refined, find its near-symmetries.
+    let hyps = ppf.hypotheses_with_stride(&own.points, 16);
+    for h in hyps.iter().take(12) {
+        if same(&h.transform, &Isometry3::identity()) {
+            continue;
+        }
+        let Ok(r) = register(&sub, index, &h.transform, &refine) else { continue };
+        let s = r.transform;
+        if same(&s, &Isometry3::identity()) || found.iter().any(|(_, f)| same(f, &s)) {
+            continue;
+        }
+        let on = sub.iter().filter(|p| index.closest(&(s * **p), tau).is_some_and(|c| c.signed_distance.abs() <= tau)).count();
+        let fraction = on as f64 / sub.len().max(1) as f64;
+        if fraction >= 0.6 {
+            found.push((fraction, s));
+        }
+    }
+    found.sort_by(|a, b| b.0.total_cmp(&a.0));
+    found.into_iter().take(max).map(|(_, s)| s).collect()
 }

@@ -14,10 +14,10 @@ pub mod global;
 pub mod ppf;
 pub mod verify;
 
-pub use coarse::{coarse_align, CoarseOptions, CoarseResult, ScoredPose};
+pub use coarse::{coarse_align, coarse_align_with, CoarseOptions, CoarseResult, ScoredPose};
 pub use feature_fit::{datum_align_on_features, register_on_features, select_feature_points, FeatureAlignOptions, FeatureAlignment, FeatureSelection};
 pub use fine::{distance_jacobian, register, RegisterOptions, Registration, Robust, DOF_NAMES};
-pub use global::{register_from_any_pose, GlobalOptions, GlobalRegistration, Start};
+pub use global::{near_symmetries, near_symmetries_with, register_from_any_pose, GlobalOptions, GlobalRegistration, Start};
 pub use ppf::{PpfModel, PpfOptions};
 pub use verify::{verify_pose, Competitor, Symmetry, Verification, VerifyOptions};
 

@@ -188,11 +188,38 @@ struct CellPlane {
     flat: bool,
 }
 
+/// The plane of one cell's points, robust to a few gross outliers among them: the
+/// least-squares plane, refitted (twice at most) to the points within 4 robust scales
+/// (1.4826 × median distance) of it. Outliers scattered through a scan's bounding box
+/// put a few points into most surface cells at fine sampling (≈ 5 among ≈ 160 for half
+/// the gear with 20 % outliers at 1.5 µm); in a plain fit they tilt the normal and make
+/// the cell fail the flatness test, which left a fifth of the surface's cells to vote.
 fn cell_plane(points: &[Point3], members: &[(u64, u32)]) -> Option<CellPlane> {
-    let n = members.len() as f64;
-    let c = members.iter().fold(Vector3::zeros(), |s, &(_, i)| s + points[i as usize].coords) / n;
-    let cov = members.iter().fold(Matrix3::zeros(), |s, &(_, i)| {
-        let d = points[i as usize].coords - c;
+    let mut pts: Vec<Vector3> = members.iter().map(|&(_, i)| points[i as usize].coords).collect();
+    let mut pl = plane_of(&pts)?;
+    for _ in 0..2 {
+        let mut d: Vec<f64> = pts.iter().map(|p| (p - pl.centroid.coords).dot(&pl.normal).abs()).collect();
+        let mid = d.len() / 2;
+        let scale = 1.482_602_218_505_602 * *d.select_nth_unstable_by(mid, f64::total_cmp).1;
+        // Noise-free data: rounding-level distances stay in.
+        let cut = (4.0 * scale).max(1e-9 * (1.0 + pl.centroid.coords.norm()));
+        let kept: Vec<Vector3> = pts.iter().copied().filter(|p| (p - pl.centroid.coords).dot(&pl.normal).abs() <= cut).collect();
+        if kept.len() == pts.len() || kept.len() < 3 {
+            break;
+        }
+        pts = kept;
+        pl = plane_of(&pts)?;
+    }
+    Some(pl)
+}
+
+/// The least-squares plane of `pts` (at least one; `None` when they do not span two
+/// directions).
+fn plane_of(pts: &[Vector3]) -> Option<CellPlane> {
+    let n = pts.len() as f64;
+    let c = pts.iter().fold(Vector3::zeros(), |s, p| s + p) / n;
+    let cov = pts.iter().fold(Matrix3::zeros(), |s, p| {
+        let d = p - c;
         s + d * d.transpose()
     }) / n;
     let e = SymmetricEigen::new(cov);
@@ -383,6 +410,12 @@ impl PpfModel {
     /// [module documentation](self)). Empty when the scan gives fewer than 3 oriented
     /// samples at the model's cell size.
     pub fn hypotheses(&self, cloud: &[Point3]) -> Vec<PpfHypothesis> {
+        self.hypotheses_with_stride(cloud, self.opts.reference_stride)
+    }
+
+    /// [`PpfModel::hypotheses`] with every `stride`-th scan sample a reference point
+    /// instead of [`PpfOptions::reference_stride`] (≥ 1).
+    pub fn hypotheses_with_stride(&self, cloud: &[Point3], stride: usize) -> Vec<PpfHypothesis> {
         // The scan's cells hold about as many points as its density gives a flat cell;
         // cells with much fewer are scattered outliers or grazing slivers.
         let (keyed, runs) = cells(cloud, self.cell);
@@ -396,7 +429,7 @@ impl PpfModel {
         let m = self.samples.len();
         let bin_width = TAU / nb as f64;
         let per_bin = 1.0 / bin_width;
-        let refs: Vec<usize> = (0..scene.len()).step_by(self.opts.reference_stride).collect();
+        let refs: Vec<usize> = (0..scene.len()).step_by(stride.max(1)).collect();
         let mut votes: Vec<(u32, Isometry3<f64>)> = refs
             .par_iter()
             .map_init(
@@ -513,15 +546,29 @@ fn cell_planes(points: &[Point3], cell: f64) -> Vec<(usize, f64)> {
 }
 
 /// Fewest points a scan cell needs to give a sample: a fifth of the count of a typical
-/// well-filled cell (the 90th percentile of the occupied cells, given as runs), at least 4.
+/// well-filled cell, at least 4. "Typical" is weighted by points — the count of the cell
+/// that holds the median point — not by cells: gross outliers spread through the
+/// bounding box occupy far more cells than the surface does (half the gear with 20 %
+/// outliers at 1.5 µm: ≈ 18 000 cells of ≈ 5 outliers against ≈ 1 500 surface cells of
+/// ≈ 160 points), so any percentile over cells would be an outlier cell's count and admit
+/// thousands of random "flat" samples, which drowned the votes of the surface.
 fn min_points_of(runs: &[std::ops::Range<usize>]) -> usize {
     let mut counts: Vec<usize> = runs.iter().map(|r| r.len()).collect();
     if counts.is_empty() {
         return 4;
     }
     counts.sort_unstable();
-    let p90 = counts[(counts.len() * 9 / 10).min(counts.len() - 1)];
-    (p90 / 5).max(4)
+    let total: usize = counts.iter().sum();
+    let mut seen = 0;
+    let typical = counts
+        .iter()
+        .find(|&&c| {
+            seen += c;
+            2 * seen >= total
+        })
+        .copied()
+        .unwrap_or(counts[counts.len() - 1]);
+    (typical / 5).max(4)
 }
 
 /// Greedy clustering of poses sorted by votes: each pose joins the first cluster whose
