@@ -16,14 +16,16 @@ pub enum CadError {
     /// type truck cannot hold).
     #[error("unsupported: {0}")]
     Unsupported(String),
-    /// A file could not be read or parsed (STEP): the path, the 1-based line where the
-    /// parser stopped if known, and what went wrong.
-    #[error("{path}{}: {message}", line.map(|l| format!(":{l}")).unwrap_or_default())]
+    /// A file could not be read or parsed (STEP): the path, the 1-based line and column
+    /// where the reader stopped if known, and what went wrong.
+    #[error("{path}{}{}: {message}", line.map(|l| format!(":{l}")).unwrap_or_default(), column.map(|c| format!(":{c}")).unwrap_or_default())]
     File {
         /// The file.
         path: String,
         /// 1-based line of the error, if known.
         line: Option<usize>,
+        /// 1-based column (characters) of the error, if known.
+        column: Option<usize>,
         /// What went wrong.
         message: String,
     },

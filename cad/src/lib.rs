@@ -17,6 +17,8 @@ pub mod spring;
 pub mod step;
 #[cfg(feature = "step")]
 mod step_graph;
+#[cfg(feature = "step")]
+mod step_p21;
 pub mod tessellate;
 
 pub use error::CadError;

@@ -122,7 +122,7 @@ pub struct StepImportReport {
 }
 
 fn file_err(path: &Path, line: Option<usize>, message: impl Into<String>) -> CadError {
-    CadError::File { path: path.display().to_string(), line, message: message.into() }
+    CadError::File { path: path.display().to_string(), line, column: None, message: message.into() }
 }
 
 /// Reads a STEP file (AP203 / AP214) into a [`Model`] in micrometres; see the module docs.
@@ -1098,54 +1098,24 @@ fn budget_tolerance(shells: &[(&CShell, Vec<Option<UvRange>>)], asked: f64, star
     Budgeted { tolerance: asked, estimate: n, rejected: None }
 }
 
-/// The line of the second `#id =` in `text` (the duplicate definition), if it can be found.
-fn duplicate_line(text: &str, id: u64) -> Option<usize> {
-    let tag = format!("#{id}");
-    let mut found = 0;
-    for (i, line) in text.lines().enumerate() {
-        let l = line.trim_start();
-        if let Some(rest) = l.strip_prefix(&tag) {
-            if rest.trim_start().starts_with('=') && !rest.starts_with(|c: char| c.is_ascii_digit()) {
-                found += 1;
-                if found == 2 {
-                    return Some(i + 1);
-                }
-            }
-        }
-    }
-    None
-}
-
 fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, StepImportReport), CadError> {
-    // ruststep's parser and its entity resolution recurse without a bound: refuse what
-    // would overflow the stack (an abort, not a panic) before they see it.
-    if let Some(line) = crate::step_graph::too_deep_nesting(text) {
-        return Err(file_err(
-            path,
-            Some(line),
-            format!("parentheses nest deeper than {} levels; no STEP entity needs that", crate::step_graph::MAX_NESTING),
-        ));
-    }
-    let exchange = ruststep::parser::parse(text).map_err(|e| {
-        let msg = e.to_string();
-        // nom's rendered error names the line: "at line 12:" / "0: at line 12, in …".
-        let line = msg.split("line ").nth(1).and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok());
-        let first = msg.lines().nth(1).unwrap_or("syntax error").trim().to_string();
-        file_err(path, line, format!("not a valid ISO 10303-21 file: {first}"))
+    // The reader bounds the nesting of parameter lists (MAX_NESTING), so neither it nor
+    // truck-stepio's resolution of the records can overflow the stack on them.
+    let parsed = crate::step_p21::read(text).map_err(|e| CadError::File {
+        path: path.display().to_string(),
+        line: Some(e.line),
+        column: Some(e.column),
+        message: format!("not a valid ISO 10303-21 file: {}", e.message),
     })?;
-    let data0 = exchange.data.first().ok_or_else(|| file_err(path, None, "no DATA section"))?;
+    let data0 = &parsed.section;
     // Instance names are unique (ISO 10303-21 §11). A duplicate would let the checks below
     // see one entity and truck-stepio resolve the other: the fuzz harness found a PCURVE
     // and a context both named #341, a reference cycle only truck saw (stack overflow).
     {
         let mut seen = HashSet::new();
-        for e in &data0.entities {
-            let id = match e {
-                EntityInstance::Simple { id, .. } | EntityInstance::Complex { id, .. } => *id,
-            };
+        for &(id, line) in &parsed.lines {
             if !seen.insert(id) {
-                let line = duplicate_line(text, id);
-                return Err(file_err(path, line, format!("entity #{id} is defined twice; instance names must be unique")));
+                return Err(file_err(path, Some(line), format!("entity #{id} is defined twice; instance names must be unique")));
             }
         }
     }

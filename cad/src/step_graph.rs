@@ -1,13 +1,14 @@
-//! Structural checks of a STEP file before ruststep and truck resolve it: both recurse
-//! (the parser into nested lists, the entity resolution into references) without a
-//! bound, so a reference cycle or a deep nesting overflows the stack — an abort that no
+//! Structural checks of a STEP file before truck-stepio resolves it: its entity
+//! resolution recurses into references without a bound, so a reference cycle or a deep
+//! chain overflows the stack — an abort that no
 //! `catch_unwind` sees. The fuzz harness found a `SURFACE_CURVE` whose `PCURVE` refers
 //! back through its surface (`fuzz/tests/data/fuzz-step-reference-cycle.step`).
 use truck_stepio::r#in::ruststep;
 use ruststep::ast::{Name, Parameter, Record};
 use std::collections::HashMap;
 
-/// Deepest nesting of parentheses a record may have. A B-spline surface's control net
+/// Deepest nesting of parentheses a record may have (enforced by the reader,
+/// `step_p21`). A B-spline surface's control net
 /// is a list of lists of points (depth 3 inside its record, 4 with the record itself);
 /// complex entities add one more.
 pub(crate) const MAX_NESTING: usize = 32;
@@ -15,51 +16,6 @@ pub(crate) const MAX_NESTING: usize = 32;
 /// B-rep is ~12 deep (shell → face → bound → loop → oriented edge → edge curve →
 /// surface curve → pcurve → surface → placement → point).
 pub(crate) const MAX_REFERENCE_DEPTH: usize = 256;
-
-/// The first place where parentheses nest deeper than [`MAX_NESTING`] (outside quoted
-/// strings and comments): `(line, depth)`.
-pub(crate) fn too_deep_nesting(text: &str) -> Option<usize> {
-    let (mut depth, mut line) = (0usize, 1usize);
-    let (mut in_string, mut in_comment) = (false, false);
-    let b = text.as_bytes();
-    let mut i = 0;
-    while i < b.len() {
-        let c = b[i];
-        if c == b'\n' {
-            line += 1;
-        }
-        if in_comment {
-            if c == b'*' && b.get(i + 1) == Some(&b'/') {
-                in_comment = false;
-                i += 1;
-            }
-        } else if in_string {
-            // '' is an escaped quote inside a string: the toggle twice keeps us inside.
-            if c == b'\'' {
-                in_string = false;
-            }
-        } else {
-            match c {
-                b'\'' => in_string = true,
-                b'/' if b.get(i + 1) == Some(&b'*') => {
-                    in_comment = true;
-                    i += 1;
-                }
-                b'(' => {
-                    depth += 1;
-                    if depth > MAX_NESTING {
-                        return Some(line);
-                    }
-                }
-                b')' => depth = depth.saturating_sub(1),
-                b';' => depth = 0,
-                _ => {}
-            }
-        }
-        i += 1;
-    }
-    None
-}
 
 /// The entity references of a record's parameters.
 fn references(p: &Parameter, out: &mut Vec<u64>) {
@@ -263,16 +219,5 @@ mod tests {
         }
         t += &format!("#{n}=P(1.);\nENDSEC;\nEND-ISO-10303-21;\n");
         assert_eq!(check(&t, &[1]), Ok(()));
-    }
-
-    #[test]
-    fn nesting_depth_skips_strings_and_comments() {
-        assert_eq!(too_deep_nesting("#1=A(((1.)));"), None);
-        let deep = format!("#1=A({}1.{});", "(".repeat(40), ")".repeat(40));
-        assert_eq!(too_deep_nesting(&format!("X;\n{deep}")), Some(2));
-        let quoted = format!("#1=A('{}');", "(".repeat(100));
-        assert_eq!(too_deep_nesting(&quoted), None);
-        let comment = format!("/* {} */#1=A(1.);", "(".repeat(100));
-        assert_eq!(too_deep_nesting(&comment), None);
     }
 }
