@@ -16,6 +16,8 @@ pub mod spring;
 #[cfg(feature = "step")]
 pub mod step;
 #[cfg(feature = "step")]
+mod step_assembly;
+#[cfg(feature = "step")]
 mod step_graph;
 #[cfg(feature = "step")]
 mod step_p21;

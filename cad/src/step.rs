@@ -93,9 +93,18 @@ pub struct StepImportReport {
     pub unit_to_micrometres: f64,
     /// Number of shells read.
     pub shells: usize,
-    /// Faces truck-meshalgo could not tessellate (indices into `Model::faces`); their
-    /// triangles are missing from the mesh.
-    pub unmeshed_faces: Vec<usize>,
+    /// The solids (and surface models, and shells no solid lists) of the file at each of
+    /// their placements in the product structure, in the model's face order.
+    pub instances: Vec<StepInstance>,
+    /// Names of the file's products (`PRODUCT`), in file order.
+    pub products: Vec<String>,
+    /// Items of the file's representations that carry no faces and were left out
+    /// (curves, points, annotations …): entity type → count.
+    pub skipped: BTreeMap<String, usize>,
+    /// Closed shells whose tessellation enclosed a negative volume (an outer shell) or a
+    /// positive one (a void of a `BREP_WITH_VOIDS`) and were turned around: a void's faces
+    /// face into the void, whatever flags the writer set.
+    pub shells_reoriented: usize,
     /// Whether the welded tessellation is closed and consistently oriented.
     pub mesh_closed: bool,
     /// Edge-use statistics of the welded tessellation.
@@ -119,6 +128,22 @@ pub struct StepImportReport {
     /// (an upper bound: the full (u, v) grid over each face's parameter box, plus the edge
     /// polylines' points); compare with the mesh's actual count.
     pub estimated_triangles: usize,
+}
+
+/// One solid instance of a STEP file (see [`StepImportReport::instances`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StepInstance {
+    /// `product/…/product#n` for an assembly instance (the model's feature of its faces),
+    /// or the item's `#id TYPE` for a part.
+    pub name: String,
+    /// The entity carrying the shells, `#id TYPE` (`#89 MANIFOLD_SOLID_BREP`).
+    pub item: String,
+    /// Its shells, `#id TYPE`, voids marked `(void)`.
+    pub shells: Vec<String>,
+    /// Whether every shell is a `CLOSED_SHELL`.
+    pub closed: bool,
+    /// Faces of the instance (a range of `Model::faces`).
+    pub faces: std::ops::Range<usize>,
 }
 
 fn file_err(path: &Path, line: Option<usize>, message: impl Into<String>) -> CadError {
@@ -176,19 +201,19 @@ pub fn parse_step_with(text: &str, path: &Path, opts: &StepReadOptions) -> Resul
 }
 
 /// The parsed entities of the DATA section, by id.
-struct Ast<'a> {
-    records: HashMap<u64, Vec<&'a Record>>,
+pub(crate) struct Ast<'a> {
+    pub(crate) records: HashMap<u64, Vec<&'a Record>>,
 }
 
 impl<'a> Ast<'a> {
-    fn name(&self, id: u64) -> String {
+    pub(crate) fn name(&self, id: u64) -> String {
         match self.records.get(&id) {
             None => "(missing)".into(),
             Some(r) => r.iter().map(|r| r.name.as_str()).collect::<Vec<_>>().join(" "),
         }
     }
     /// The simple record `id` (or the record called `name` of a complex entity).
-    fn record(&self, id: u64, name: Option<&str>) -> Option<&'a Record> {
+    pub(crate) fn record(&self, id: u64, name: Option<&str>) -> Option<&'a Record> {
         let rs = self.records.get(&id)?;
         match name {
             None if rs.len() == 1 => Some(rs[0]),
@@ -196,7 +221,7 @@ impl<'a> Ast<'a> {
             Some(n) => rs.iter().copied().find(|r| r.name == n),
         }
     }
-    fn has(&self, id: u64, name: &str) -> bool {
+    pub(crate) fn has(&self, id: u64, name: &str) -> bool {
         self.records.get(&id).is_some_and(|rs| rs.iter().any(|r| r.name == name))
     }
 }
@@ -208,14 +233,14 @@ pub(crate) fn params(r: &Record) -> &[Parameter] {
     }
 }
 
-fn as_ref(p: &Parameter) -> Option<u64> {
+pub(crate) fn as_ref(p: &Parameter) -> Option<u64> {
     match p {
         Parameter::Ref(Name::Entity(i)) => Some(*i),
         _ => None,
     }
 }
 
-fn as_real(p: &Parameter) -> Option<f64> {
+pub(crate) fn as_real(p: &Parameter) -> Option<f64> {
     match p {
         Parameter::Real(x) => Some(*x),
         Parameter::Integer(i) => Some(*i as f64),
@@ -224,14 +249,14 @@ fn as_real(p: &Parameter) -> Option<f64> {
     }
 }
 
-fn as_list(p: &Parameter) -> Option<&[Parameter]> {
+pub(crate) fn as_list(p: &Parameter) -> Option<&[Parameter]> {
     match p {
         Parameter::List(l) => Some(l),
         _ => None,
     }
 }
 
-fn as_bool(p: &Parameter) -> Option<bool> {
+pub(crate) fn as_bool(p: &Parameter) -> Option<bool> {
     match p {
         Parameter::Enumeration(e) if e == "T" => Some(true),
         Parameter::Enumeration(e) if e == "F" => Some(false),
@@ -239,7 +264,7 @@ fn as_bool(p: &Parameter) -> Option<bool> {
     }
 }
 
-fn as_str(p: &Parameter) -> Option<&str> {
+pub(crate) fn as_str(p: &Parameter) -> Option<&str> {
     match p {
         Parameter::String(s) => Some(s),
         _ => None,
@@ -367,7 +392,7 @@ fn shell_faces(ast: &Ast, shell_id: u64, path: &Path) -> Result<Vec<StepFace>, C
 }
 
 /// Axis-placement frame (origin, z, x) of an `AXIS2_PLACEMENT_3D`, in file units.
-fn placement3d(ast: &Ast, id: u64) -> Option<(Point3, Vector3, Vector3)> {
+pub(crate) fn placement3d(ast: &Ast, id: u64) -> Option<(Point3, Vector3, Vector3)> {
     let r = ast.record(id, Some("AXIS2_PLACEMENT_3D"))?;
     let p = params(r);
     let loc = point(ast, as_ref(p.get(1)?)?)?;
@@ -1098,6 +1123,116 @@ fn budget_tolerance(shells: &[(&CShell, Vec<Option<UvRange>>)], asked: f64, star
     Budgeted { tolerance: asked, estimate: n, rejected: None }
 }
 
+/// One shell, converted and tessellated in its own coordinates (µm).
+struct ShellMesh {
+    faces: Vec<Face>,
+    /// The file's face names (may be empty).
+    face_names: Vec<String>,
+    /// Welded; `face_ids` index `faces`.
+    mesh: TriMesh,
+}
+
+/// Turns closed shells whose tessellation encloses the wrong sign of volume around, then
+/// places every instance of `structure`: its shells' faces and triangles moved to the
+/// instance's placement. A part (no product nesting) keeps one feature per face named
+/// after the file's face; in an assembly each instance is one feature named after its
+/// product path and occurrence number (`AS1/L-BRACKET#2`).
+fn place_instances(
+    ast: &Ast,
+    structure: &crate::step_assembly::Structure,
+    meshed: &mut HashMap<u64, ShellMesh>,
+    report: &mut StepImportReport,
+    path: &Path,
+) -> Result<(Vec<Face>, Vec<Feature>, TriMesh), CadError> {
+    let voids: HashSet<u64> = structure.instances.iter().flat_map(|i| i.shells.iter().filter(|s| s.1).map(|s| s.0)).collect();
+    let mut ids: Vec<u64> = meshed.keys().copied().collect();
+    ids.sort_unstable();
+    for sid in ids {
+        let sm = meshed.get_mut(&sid).unwrap_or_else(|| unreachable!());
+        // The sign of the enclosed volume is only meaningful for a closed tessellation.
+        if !ast.has(sid, "CLOSED_SHELL") || !sm.mesh.check_closed().is_closed_and_oriented() {
+            continue;
+        }
+        let v = sm.mesh.volume();
+        if (v < 0.0) != voids.contains(&sid) {
+            for t in &mut sm.mesh.triangles {
+                t.swap(1, 2);
+            }
+            for f in &mut sm.faces {
+                f.reversed = !f.reversed;
+            }
+            report.shells_reoriented += 1;
+        }
+    }
+    let assembly = structure.instances.iter().any(|i| i.path.len() >= 2);
+    let mut faces: Vec<Face> = Vec::new();
+    let mut features: Vec<Feature> = Vec::new();
+    let mut mesh = TriMesh::default();
+    let mut names = HashSet::new();
+    let mut per_path: HashMap<String, usize> = HashMap::new();
+    for inst in &structure.instances {
+        let identity = inst.placement == nalgebra::Isometry3::identity();
+        // The structure is in mm (the data were scaled), the model in µm.
+        let mut iso = inst.placement;
+        iso.translation.vector *= 1000.0;
+        let name = if assembly {
+            let base = if inst.path.is_empty() { format!("#{} {}", inst.item, inst.kind) } else { inst.path.join("/") };
+            let n = per_path.entry(base.clone()).or_insert(0);
+            *n += 1;
+            format!("{base}#{n}")
+        } else {
+            format!("#{} {}", inst.item, inst.kind)
+        };
+        let feature = assembly.then(|| {
+            features.push(Feature::new(name.clone(), None));
+            FeatureId((features.len() - 1) as u32)
+        });
+        let first = faces.len();
+        for &(sid, _) in &inst.shells {
+            let sm = meshed.get(&sid).ok_or_else(|| {
+                file_err(path, None, format!("{} #{}: its shell #{sid} {} is not a CLOSED_SHELL or OPEN_SHELL", inst.kind, inst.item, ast.name(sid)))
+            })?;
+            let base = faces.len();
+            for (k, f) in sm.faces.iter().enumerate() {
+                let mut f = if identity {
+                    f.clone()
+                } else {
+                    crate::step_assembly::moved_face(f, &iso).map_err(|why| file_err(path, None, format!("instance {name}: {why}")))?
+                };
+                f.feature = Some(match feature {
+                    Some(id) => id,
+                    None => {
+                        let fi = base + k;
+                        let own = &sm.face_names[k];
+                        let mut fname = if own.is_empty() { format!("face {fi}") } else { own.clone() };
+                        if !names.insert(fname.clone()) {
+                            fname = format!("{fname} (face {fi})");
+                            names.insert(fname.clone());
+                        }
+                        features.push(Feature::new(fname, None));
+                        FeatureId((features.len() - 1) as u32)
+                    }
+                });
+                faces.push(f);
+            }
+            let b = mesh.vertices.len() as u32;
+            mesh.vertices.extend(sm.mesh.vertices.iter().map(|p| if identity { *p } else { iso * p }));
+            mesh.triangles.extend(sm.mesh.triangles.iter().map(|t| [t[0] + b, t[1] + b, t[2] + b]));
+            mesh.face_ids.extend(sm.mesh.face_ids.iter().map(|&f| f + base as u32));
+        }
+        report.instances.push(StepInstance {
+            name,
+            item: format!("#{} {}", inst.item, inst.kind),
+            shells: inst.shells.iter().map(|&(s, v)| format!("#{s} {}{}", ast.name(s), if v { " (void)" } else { "" })).collect(),
+            closed: inst.shells.iter().all(|&(s, _)| ast.has(s, "CLOSED_SHELL")),
+            faces: first..faces.len(),
+        });
+    }
+    report.products = structure.products.clone();
+    report.skipped = structure.skipped.clone();
+    Ok((faces, features, mesh))
+}
+
 fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, StepImportReport), CadError> {
     // The reader bounds the nesting of parameter lists (MAX_NESTING), so neither it nor
     // truck-stepio's resolution of the records can overflow the stack on them.
@@ -1152,6 +1287,7 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     shells.sort_unstable();
     crate::step_graph::check_reference_graph(&ast.records, &shells).map_err(|why| file_err(path, None, why))?;
     crate::step_graph::check_placements(&ast.records).map_err(|why| file_err(path, None, why))?;
+    let structure = crate::step_assembly::structure(&ast, &shells).map_err(|why| file_err(path, None, why))?;
     // The tessellation's budget: at most ~2·10⁶ chordal tolerances across the part, so a
     // surface metres across is meshed coarser instead of for ever (a 1 mm LIGA part keeps
     // the asked tolerance up to a 100 mm part).
@@ -1298,7 +1434,7 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                 edge_ids.len().max(cs.edges.len())
             )));
         }
-        converted.push((step_faces, cs));
+        converted.push((sid, step_faces, cs));
     }
     // The tessellation tolerance. truck-meshalgo's parameter division of spheres
     // overshoots the requested tolerance by up to 2× (measured: 0.0999 µm asked 0.05):
@@ -1310,7 +1446,7 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     let mut tol_mm = 0.5 * chordal / 1000.0;
     {
         let shells: Vec<(&CShell, Vec<Option<UvRange>>)> =
-            converted.iter().map(|(_, cs)| (cs, (0..cs.faces.len()).map(|f| face_uv_range(cs, f)).collect())).collect();
+            converted.iter().map(|(_, _, cs)| (cs, (0..cs.faces.len()).map(|f| face_uv_range(cs, f)).collect())).collect();
         // The search starts at 1/512 of the part: a few hundred divisions a face at most.
         // Never coarser than the part itself.
         let cap = (0.25 * min_radius / 1000.0).min(extent_mm);
@@ -1342,18 +1478,19 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     }
     let chordal = 2.0 * tol_mm * 1000.0;
     report.tessellation_tolerance_um = chordal;
-    let mut faces: Vec<Face> = Vec::new();
-    let mut features: Vec<Feature> = Vec::new();
-    let mut mesh = TriMesh::default();
-    let mut names = HashSet::new();
-    for (step_faces, cs) in converted {
+    // Each shell is converted and tessellated once, in its own coordinates; the instances
+    // of the product structure are placed copies of it.
+    let mut meshed_shells: HashMap<u64, ShellMesh> = HashMap::new();
+    for (sid, step_faces, cs) in converted {
+        let mut faces: Vec<Face> = Vec::new();
+        let mut mesh = TriMesh::default();
+        let mut face_names: Vec<String> = Vec::new();
         // From here on truck coordinates are mm: 1000 µm each.
         let k_um = 1000.0;
         let meshed = cs.robust_triangulation(tol_mm);
         let edge_points = EdgePoints::new(meshed.edges.iter().flat_map(|e| e.curve.iter().copied()), snap_distance(tol_mm));
-        let base_face = faces.len();
         for (k, sf) in step_faces.iter().enumerate() {
-            let fi = base_face + k;
+            let fi = k;
             let ctx = |why: String| {
                 CadError::Unsupported(format!("{}: face #{} (entity #{} {}): {why}", path.display(), sf.id, sf.surface_id, ast.name(sf.surface_id)))
             };
@@ -1406,13 +1543,8 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                 s => curved_trim(s, &loops).map_err(&ctx)?,
             };
             *report.step_surface_counts.entry(ast.name(sf.surface_id)).or_insert(0) += 1;
-            let mut fname = if sf.name.trim().is_empty() { format!("face {fi}") } else { sf.name.clone() };
-            if !names.insert(fname.clone()) {
-                fname = format!("{fname} (face {fi})");
-                names.insert(fname.clone());
-            }
-            features.push(Feature::new(fname, None));
-            let mut face = Face::new(surface, flag_rev, trim, Some(FeatureId(fi as u32)));
+            face_names.push(sf.name.trim().to_string());
+            let mut face = Face::new(surface, flag_rev, trim, None);
             // Triangles of this face (truck orients them outward already).
             match &meshed.faces[k].surface {
                 Some(poly) => {
@@ -1439,22 +1571,25 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                         report.orientation_flips += 1;
                     }
                     if mesh.triangles.len() == t0 {
-                        report.unmeshed_faces.push(fi);
+                        return Err(ctx("truck-meshalgo made no triangles for the face (a missing face would be \
+                                        silently wrong)".into()));
                     }
                 }
-                None => report.unmeshed_faces.push(fi),
+                None => return Err(ctx("truck-meshalgo could not tessellate the face".into())),
             }
             faces.push(face);
         }
-    }
-    let size = mesh.bounds().map(|(a, b)| (b - a).norm()).unwrap_or(1.0).max(1.0);
+        let size = mesh.bounds().map(|(a, b)| (b - a).norm()).unwrap_or(1.0).max(1.0);
     // Faces share their edges' polylines, but the robust triangulation re-projects the
     // boundary points onto each face's surface: the two copies of a shared point agree to
     // ~1e-9 of the part size (measured: welding at 1e-9 leaves the filleted box open, at
     // 1e-8 it closes), or worse on a NURBS (1.4e-7 on the spring), which `snap_boundary`
     // has already put back on the edge's points. Weld at 1e-7 of the size — 0.1 nm on a
     // 1 mm part, far below any triangle edge and the chordal tolerance.
-    mesh.weld(1e-7 * size);
+        mesh.weld(1e-7 * size);
+        meshed_shells.insert(sid, ShellMesh { faces, face_names, mesh });
+    }
+    let (faces, features, mesh) = place_instances(&ast, &structure, &mut meshed_shells, &mut report, path)?;
     report.closedness = mesh.check_closed();
     report.mesh_closed = report.closedness.is_closed_and_oriented();
     let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "step".into());

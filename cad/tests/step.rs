@@ -83,12 +83,12 @@ fn opencascade_files_import_with_their_face_types_volumes_and_areas() {
         let (v, a) = (m.mesh.volume(), m.mesh.area());
         let (v_occ, a_occ) = (occ.volume_mm3 * 1e9, occ.area_mm2 * 1e6);
         println!(
-            "{}: {:?} unit {:?} closed {} unmeshed {:?} triangles {} dev {dev:.3e} µm  V {v:.6e} (ΔV/V {:.2e})  A {a:.6e} (ΔA/A {:.2e})",
+            "{}: {:?} unit {:?} closed {} instances {} triangles {} dev {dev:.3e} µm  V {v:.6e} (ΔV/V {:.2e})  A {a:.6e} (ΔA/A {:.2e})",
             occ.file,
             rep.face_counts,
             rep.unit,
             rep.mesh_closed,
-            rep.unmeshed_faces,
+            rep.instances.len(),
             m.mesh.triangles.len(),
             (v - v_occ) / v_occ,
             (a - a_occ) / a_occ
@@ -105,7 +105,8 @@ fn opencascade_files_import_with_their_face_types_volumes_and_areas() {
         assert_eq!(rep.unit, Units::Millimetre);
         assert_eq!(m.units, Units::Millimetre);
         assert!((rep.unit_to_micrometres - 1000.0).abs() < 1e-12);
-        assert!(rep.mesh_closed && rep.unmeshed_faces.is_empty(), "{}", occ.file);
+        assert!(rep.mesh_closed, "{}", occ.file);
+        assert_eq!(rep.shells_reoriented, 0, "{}", occ.file);
         // The file's orientation flags and truck's oriented tessellation agree on every face.
         assert_eq!(rep.orientation_flips, 0, "{}", occ.file);
         assert!(m.mesh.check_closed().is_closed_and_oriented());
