@@ -809,6 +809,59 @@ fn normalize_directions(entities: &mut [EntityInstance]) -> Result<(), String> {
     Ok(())
 }
 
+/// Writes out the reference direction of every `AXIS2_PLACEMENT_3D` that omits it (`$`)
+/// while its axis is the x axis. ISO 10303-42 then takes the y axis; truck-stepio takes
+/// x whatever the axis, orthogonalises it to nothing and builds a frame of NaNs (a CATIA
+/// V5 bracket of step-real: circles on x-axis placements, which then panicked truck's
+/// circle division). A new `DIRECTION('',(0.,1.,0.))` entity is added for them.
+fn fill_default_ref_directions(entities: &mut Vec<EntityInstance>) {
+    let mut x_axes: HashSet<u64> = HashSet::new();
+    let mut max_id = 0;
+    for e in entities.iter() {
+        let (id, recs): (u64, Vec<&Record>) = match e {
+            EntityInstance::Simple { id, record } => (*id, vec![record]),
+            EntityInstance::Complex { id, subsuper } => (*id, subsuper.0.iter().collect()),
+        };
+        max_id = max_id.max(id);
+        for r in recs {
+            if r.name != "DIRECTION" {
+                continue;
+            }
+            let Some(v) = params(r).get(1).and_then(as_list).map(|l| l.iter().filter_map(as_real).collect::<Vec<f64>>()) else { continue };
+            // Normalised already (normalize_directions).
+            if v.len() == 3 && v[1].hypot(v[2]) < 1e-9 {
+                x_axes.insert(id);
+            }
+        }
+    }
+    let y_id = max_id + 1;
+    let mut used = false;
+    for e in entities.iter_mut() {
+        let EntityInstance::Simple { record, .. } = e else { continue };
+        if record.name != "AXIS2_PLACEMENT_3D" {
+            continue;
+        }
+        let Parameter::List(l) = &mut record.parameter else { continue };
+        let on_x = l.get(2).and_then(as_ref).is_some_and(|d| x_axes.contains(&d));
+        if on_x && matches!(l.get(3), Some(Parameter::NotProvided)) {
+            l[3] = Parameter::Ref(Name::Entity(y_id));
+            used = true;
+        }
+    }
+    if used {
+        entities.push(EntityInstance::Simple {
+            id: y_id,
+            record: Record {
+                name: "DIRECTION".into(),
+                parameter: Parameter::List(vec![
+                    Parameter::String(String::new()),
+                    Parameter::List(vec![Parameter::Real(0.0), Parameter::Real(1.0), Parameter::Real(0.0)]),
+                ]),
+            },
+        });
+    }
+}
+
 /// Largest length (mm) a coordinate or radius may have: 10 m, far beyond any part
 /// mesometry measures, far below what makes the tessellation run for ever.
 const MAX_LENGTH_MM: f64 = 1.0e4;
@@ -1123,6 +1176,109 @@ fn budget_tolerance(shells: &[(&CShell, Vec<Option<UvRange>>)], asked: f64, star
     Budgeted { tolerance: asked, estimate: n, rejected: None }
 }
 
+/// The largest radius (mm; the data are in mm here) of a CIRCLE, or semi-axis of an
+/// ELLIPSE, in the file.
+fn largest_circle_mm(ast: &Ast) -> f64 {
+    let mut r: f64 = 0.0;
+    for rs in ast.records.values() {
+        for rec in rs {
+            let idx: &[usize] = match rec.name.as_str() {
+                "CIRCLE" => &[2],
+                "ELLIPSE" => &[2, 3],
+                _ => continue,
+            };
+            for &i in idx {
+                if let Some(x) = params(rec).get(i).and_then(as_real) {
+                    if x.is_finite() {
+                        r = r.max(x.abs());
+                    }
+                }
+            }
+        }
+    }
+    r
+}
+
+/// The widest gap of a tessellation: the boundary vertex (an end of a triangle edge used
+/// once) farthest from the boundary of every other face, as `(face index, distance µm)`,
+/// if that distance exceeds `tol` — or if the check would cost more than ~10⁸ distance
+/// evaluations (then reported as an infinite gap: not verified is not accepted).
+fn tessellation_gap(mesh: &TriMesh, tol: f64) -> Option<(usize, f64)> {
+    let mut uses: HashMap<(u32, u32), (u32, u32)> = HashMap::new();
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (tri[k], tri[(k + 1) % 3]);
+            let e = uses.entry((a.min(b), a.max(b))).or_insert((0, mesh.face_ids[t]));
+            e.0 += 1;
+        }
+    }
+    let segments: Vec<(u32, u32, u32)> = uses.iter().filter(|(_, v)| v.0 == 1).map(|(k, v)| (k.0, k.1, v.1)).collect();
+    if segments.is_empty() {
+        return None;
+    }
+    let cell = tol.max(1e-9);
+    let key = |p: &Point3| [(p.x / cell).floor() as i64, (p.y / cell).floor() as i64, (p.z / cell).floor() as i64];
+    let mut grid: HashMap<[i64; 3], Vec<(u32, u32)>> = HashMap::new();
+    for &(a, b, f) in &segments {
+        for v in [a, b] {
+            grid.entry(key(&mesh.vertices[v as usize])).or_default().push((v, f));
+        }
+    }
+    // Vertices with a vertex of another face's boundary within `tol`: closed up to the weld.
+    let mut far: Vec<(u32, u32)> = Vec::new();
+    let mut seen = HashSet::new();
+    for &(a, b, f) in &segments {
+        for v in [a, b] {
+            if !seen.insert((v, f)) {
+                continue;
+            }
+            let p = mesh.vertices[v as usize];
+            let k = key(&p);
+            let mut near = false;
+            'cells: for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        for &(w, g) in grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz]).into_iter().flatten() {
+                            if g != f && (mesh.vertices[w as usize] - p).norm() <= tol {
+                                near = true;
+                                break 'cells;
+                            }
+                        }
+                    }
+                }
+            }
+            if !near {
+                far.push((v, f));
+            }
+        }
+    }
+    if far.is_empty() {
+        return None;
+    }
+    if far.len() as f64 * segments.len() as f64 > 1e8 {
+        return Some((far[0].1 as usize, f64::INFINITY));
+    }
+    // The rest: distance to the other faces' boundary segments (T-junctions).
+    let mut worst: Option<(usize, f64)> = None;
+    for (v, f) in far {
+        let p = mesh.vertices[v as usize];
+        let d = segments
+            .iter()
+            .filter(|s| s.2 != f)
+            .map(|&(a, b, _)| {
+                let (a, b) = (mesh.vertices[a as usize], mesh.vertices[b as usize]);
+                let ab = b - a;
+                let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-300)).clamp(0.0, 1.0);
+                (a + ab * t - p).norm()
+            })
+            .fold(f64::INFINITY, f64::min);
+        if d > tol && worst.is_none_or(|(_, w)| d > w) {
+            worst = Some((f as usize, d));
+        }
+    }
+    worst
+}
+
 /// One shell, converted and tessellated in its own coordinates (µm).
 struct ShellMesh {
     faces: Vec<Face>,
@@ -1130,6 +1286,8 @@ struct ShellMesh {
     face_names: Vec<String>,
     /// Welded; `face_ids` index `faces`.
     mesh: TriMesh,
+    /// `(face entity, surface entity)` of each face, for messages.
+    step_faces: Vec<(u64, u64)>,
 }
 
 /// Turns closed shells whose tessellation encloses the wrong sign of volume around, then
@@ -1143,15 +1301,29 @@ fn place_instances(
     meshed: &mut HashMap<u64, ShellMesh>,
     report: &mut StepImportReport,
     path: &Path,
+    tolerance_um: f64,
 ) -> Result<(Vec<Face>, Vec<Feature>, TriMesh), CadError> {
     let voids: HashSet<u64> = structure.instances.iter().flat_map(|i| i.shells.iter().filter(|s| s.1).map(|s| s.0)).collect();
     let mut ids: Vec<u64> = meshed.keys().copied().collect();
     ids.sort_unstable();
     for sid in ids {
         let sm = meshed.get_mut(&sid).unwrap_or_else(|| unreachable!());
-        // The sign of the enclosed volume is only meaningful for a closed tessellation.
-        if !ast.has(sid, "CLOSED_SHELL") || !sm.mesh.check_closed().is_closed_and_oriented() {
+        if !ast.has(sid, "CLOSED_SHELL") {
             continue;
+        }
+        // A closed shell whose tessellation is open beyond the tessellation tolerance has
+        // lost or mis-trimmed a face: its area and volume would be silently wrong. Refused,
+        // naming the face. (truck-meshalgo leaves T-junctions where two faces divide a shared
+        // edge differently: cracks of no width, which change neither area nor volume.)
+        if let Some((f, gap)) = tessellation_gap(&sm.mesh, tolerance_um) {
+            return Err(CadError::Unsupported(format!(
+                "{}: CLOSED_SHELL #{sid}: its tessellation is open: face #{} (entity #{} {}) ends {gap:.3} µm from the \
+                 faces it shares edges with, more than the {tolerance_um} µm tolerance (truck-meshalgo could not trim it)",
+                path.display(),
+                sm.step_faces[f].0,
+                sm.step_faces[f].1,
+                ast.name(sm.step_faces[f].1)
+            )));
         }
         let v = sm.mesh.volume();
         if (v < 0.0) != voids.contains(&sid) {
@@ -1270,6 +1442,7 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
         scale_lengths(&mut data.entities, um / 1000.0);
     }
     normalize_directions(&mut data.entities).map_err(|why| file_err(path, None, why))?;
+    fill_default_ref_directions(&mut data.entities);
     let data = &data;
     let file_um = um;
     let um = 1000.0;
@@ -1444,6 +1617,15 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     // until it fits — never past half the smallest elementary radius, which stays above
     // twice the tolerance truck is given, as `small` requires.
     let mut tol_mm = 0.5 * chordal / 1000.0;
+    // truck divides a circle as a unit circle scaled by its radius, at the tolerance over
+    // the radius, and panics below its TOLERANCE (1e-6): a 64 mm bore cannot be divided
+    // finer than 0.064 µm (measured: three CAD parts of step-real, "tolerance must be no
+    // less than 1e-6"). The tolerance is raised to what the largest circle allows.
+    let circle_floor = 1.01 * tm::TOLERANCE * largest_circle_mm(&ast);
+    let circle_raised = circle_floor > tol_mm;
+    if circle_raised {
+        tol_mm = circle_floor;
+    }
     {
         let shells: Vec<(&CShell, Vec<Option<UvRange>>)> =
             converted.iter().map(|(_, _, cs)| (cs, (0..cs.faces.len()).map(|f| face_uv_range(cs, f)).collect())).collect();
@@ -1469,6 +1651,11 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                     2.0 * b.tolerance * 1000.0
                 ),
             });
+        } else if circle_raised {
+            report.tolerance_raised_for = Some(format!(
+                "circle radius: truck-meshalgo divides a circle no finer than 1e-6 of its radius; the largest is {} mm",
+                circle_floor / (1.01 * tm::TOLERANCE)
+            ));
         } else if chordal > opts.chordal_tolerance {
             report.tolerance_raised_for = Some(format!(
                 "part extent: {extent_mm} mm is more than 2·10⁶ asked tolerances across"
@@ -1587,9 +1774,9 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     // has already put back on the edge's points. Weld at 1e-7 of the size — 0.1 nm on a
     // 1 mm part, far below any triangle edge and the chordal tolerance.
         mesh.weld(1e-7 * size);
-        meshed_shells.insert(sid, ShellMesh { faces, face_names, mesh });
+        meshed_shells.insert(sid, ShellMesh { faces, face_names, mesh, step_faces: step_faces.iter().map(|f| (f.id, f.surface_id)).collect() });
     }
-    let (faces, features, mesh) = place_instances(&ast, &structure, &mut meshed_shells, &mut report, path)?;
+    let (faces, features, mesh) = place_instances(&ast, &structure, &mut meshed_shells, &mut report, path, chordal)?;
     report.closedness = mesh.check_closed();
     report.mesh_closed = report.closedness.is_closed_and_oriented();
     let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "step".into());
