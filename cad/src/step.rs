@@ -107,6 +107,11 @@ pub struct StepImportReport {
     pub shells_reoriented: usize,
     /// Whether the welded tessellation is closed and consistently oriented.
     pub mesh_closed: bool,
+    /// Whether the model bounds a volume: every instance's shells are `CLOSED_SHELL`s
+    /// (whose tessellations were checked to be closed within the tolerance, up to
+    /// T-junction cracks of no width). `false` for a surface model or an open shell: then
+    /// the mesh's volume means nothing.
+    pub closed: bool,
     /// Edge-use statistics of the welded tessellation.
     pub closedness: ClosednessReport,
     /// Faces whose outward side from the file's flags (`same_sense` × `ORIENTED_FACE`
@@ -1400,6 +1405,7 @@ fn place_instances(
             faces: first..faces.len(),
         });
     }
+    report.closed = !report.instances.is_empty() && report.instances.iter().all(|i| i.closed);
     report.products = structure.products.clone();
     report.skipped = structure.skipped.clone();
     Ok((faces, features, mesh))

@@ -34,9 +34,20 @@ pub fn run(args: &InfoArgs, _ctx: &Context) -> Result<(), CliError> {
     });
     let summary = if is_model {
         let scale = model_unit_scale(&args.file, args.model_units.as_deref())?;
-        let m = super::part::load_model_file(&args.file, scale)?;
+        let ext = args.file.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).unwrap_or_default();
+        // A STEP file says more than its model: products, instances, shells, what was left out.
+        let (m, step) = if ext == "step" || ext == "stp" {
+            let (m, r) = mesometry_cad::step::read_step(&args.file)?;
+            (m, Some(r))
+        } else {
+            (super::part::load_model_file(&args.file, scale)?, None)
+        };
         let (lo, hi) = m.mesh.bounds().unwrap_or_default();
-        serde_json::json!({
+        let closed = match &step {
+            Some(r) => r.closed,
+            None => m.mesh.check_closed().is_closed_and_oriented(),
+        };
+        let mut summary = serde_json::json!({
             "file": args.file.display().to_string(),
             "kind": "model",
             "name": m.name,
@@ -48,11 +59,37 @@ pub fn run(args: &InfoArgs, _ctx: &Context) -> Result<(), CliError> {
                 "nominals": f.nominals.iter().map(|n| serde_json::json!({"name": n.name, "value": n.value, "unit": n.unit})).collect::<Vec<_>>(),
             })).collect::<Vec<_>>(),
             "triangles": m.mesh.triangles.len(),
-            "closed": m.mesh.check_closed().is_closed_and_oriented(),
-            "volume_um3": m.mesh.volume(),
+            "closed": closed,
             "area_um2": m.mesh.area(),
             "bounds_um": [[lo.x, lo.y, lo.z], [hi.x, hi.y, hi.z]],
-        })
+        });
+        // An open model bounds no volume: the field is absent rather than a meaningless number.
+        if closed {
+            summary["volume_um3"] = serde_json::json!(m.mesh.volume());
+        }
+        if let Some(r) = &step {
+            let solid_kinds = ["MANIFOLD_SOLID_BREP", "BREP_WITH_VOIDS", "FACETED_BREP"];
+            let is_solid = |item: &str| solid_kinds.iter().any(|k| item.ends_with(k));
+            summary["step"] = serde_json::json!({
+                "unit": r.unit,
+                "products": r.products,
+                "instances": r.instances.iter().map(|i| serde_json::json!({
+                    "name": i.name,
+                    "item": i.item,
+                    "shells": i.shells,
+                    "closed": i.closed,
+                    "faces": i.faces.len(),
+                })).collect::<Vec<_>>(),
+                "solids": r.instances.iter().filter(|i| is_solid(&i.item)).count(),
+                "shells": r.instances.iter().map(|i| i.shells.len()).sum::<usize>(),
+                "open_shells": r.instances.iter().flat_map(|i| &i.shells).filter(|s| s.contains("OPEN_SHELL")).count(),
+                "skipped": r.skipped,
+                "shells_reoriented": r.shells_reoriented,
+                "tessellation_tolerance_um": r.tessellation_tolerance_um,
+                "tolerance_raised_for": r.tolerance_raised_for,
+            });
+        }
+        summary
     } else {
         if let Some(u) = &args.model_units {
             parse_units("--model-units", u)?;
