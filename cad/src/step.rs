@@ -1479,7 +1479,19 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     let mut shell_ids: Vec<u64> = table.shell.keys().copied().collect();
     shell_ids.sort_unstable();
     if shell_ids.is_empty() {
-        return Err(file_err(path, None, "no CLOSED_SHELL or OPEN_SHELL: the file holds no B-rep solid"));
+        let reps: Vec<String> = {
+            let mut r: Vec<u64> = ast.records.keys().copied().filter(|&i| ast.name(i).ends_with("SHAPE_REPRESENTATION")).collect();
+            r.sort_unstable();
+            r.iter().take(3).map(|&i| format!("#{i} {}", ast.name(i))).collect()
+        };
+        return Err(file_err(
+            path,
+            None,
+            format!(
+                "no CLOSED_SHELL or OPEN_SHELL: the file holds no B-rep solid or surface model (representations: {})",
+                if reps.is_empty() { "none".to_string() } else { reps.join(", ") }
+            ),
+        ));
     }
     let mut report = StepImportReport { unit: units_enum(file_um), unit_to_micrometres: file_um, shells: shell_ids.len(), ..Default::default() };
     // Smallest radius of an elementary sphere, cylinder or torus (µm): the triangle budget

@@ -228,6 +228,41 @@ fn product_of_definition(ast: &Ast, pd: u64) -> Option<String> {
     Some(name.or(id).unwrap_or("product").to_string())
 }
 
+/// Items that would be faces of the model but cannot be read are refused rather than
+/// skipped: a missing face is a silently wrong model. AP242 tessellated geometry, a bare
+/// surface in a `GEOMETRIC_SET`, a face listed on its own that no shell holds.
+fn refuse_lost_faces(ast: &Ast, it: u64, kind: &str, shell_faces: &HashSet<u64>) -> Result<(), String> {
+    const TESSELLATED: [&str; 7] = [
+        "TESSELLATED_SHELL",
+        "TESSELLATED_SOLID",
+        "TRIANGULATED_FACE",
+        "COMPLEX_TRIANGULATED_FACE",
+        "TRIANGULATED_SURFACE_SET",
+        "COMPLEX_TRIANGULATED_SURFACE_SET",
+        "TESSELLATED_SURFACE_SET",
+    ];
+    if TESSELLATED.contains(&kind) {
+        return Err(format!("#{it} {kind}: AP242 tessellated geometry (mesh faces) is not supported"));
+    }
+    if kind == "ADVANCED_FACE" || kind == "FACE_SURFACE" {
+        if !shell_faces.contains(&it) {
+            return Err(format!("#{it} {kind} is a face of its own, outside any shell; such faces are not supported"));
+        }
+        return Ok(());
+    }
+    if kind == "GEOMETRIC_SET" || kind == "GEOMETRIC_CURVE_SET" {
+        let r = ast.record(it, None).ok_or_else(|| format!("#{it} {kind}: not a simple entity"))?;
+        for e in params(r).get(1).and_then(as_list).unwrap_or(&[]).iter().filter_map(as_ref) {
+            let name = ast.name(e);
+            let surface = name.split(' ').any(|n| n.ends_with("SURFACE") || n == "PLANE");
+            if surface {
+                return Err(format!("#{it} {kind} holds the bare surface #{e} {name}, a face without boundary; not supported"));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Finds every solid instance of the file; see the module docs. Errors name the entity.
 pub(crate) fn structure(ast: &Ast, shell_ids: &[u64]) -> Result<Structure, String> {
     let mut ids: Vec<u64> = ast.records.keys().copied().collect();
@@ -445,11 +480,25 @@ pub(crate) fn structure(ast: &Ast, shell_ids: &[u64]) -> Result<Structure, Strin
             }
         }
     }
+    // Faces of the file's shells (through ORIENTED_FACEs): a face listed as an item of its
+    // own is only skipped if a shell holds it too.
+    let mut shell_faces: HashSet<u64> = HashSet::new();
+    for &s in shell_ids {
+        for r in ast.records.get(&s).into_iter().flatten() {
+            for f in params(r).get(1).and_then(as_list).unwrap_or(&[]).iter().filter_map(as_ref) {
+                shell_faces.insert(f);
+                if let Some(o) = ast.record(f, Some("ORIENTED_FACE")) {
+                    shell_faces.extend(params(o).get(2).and_then(as_ref));
+                }
+            }
+        }
+    }
     for (&g, items) in &group_items {
         for &it in items {
             let kind = ast.name(it);
             let Some((kind, shells)) = shells_of(ast, it) else {
                 if !is_auxiliary(&kind) && !ast.has(it, "MAPPED_ITEM") {
+                    refuse_lost_faces(ast, it, &kind, &shell_faces)?;
                     *st.skipped.entry(kind).or_insert(0) += 1;
                 }
                 continue;
