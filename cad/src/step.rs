@@ -1,8 +1,12 @@
 //! STEP AP203 / AP214 import and export (ISO 10303-21 files) through truck-stepio.
 //!
 //! # Import ([`read_step`], [`parse_step`])
-//! The file is tokenised by ruststep and every `CLOSED_SHELL` / `OPEN_SHELL` is turned
-//! into labelled faces on **exact** mesometry surfaces:
+//! The file is read by mesometry's own ISO 10303-21 reader (`step_p21`: comments
+//! anywhere, complex instances, typed parameters, encoded strings; errors with line and
+//! column), its product structure resolved (`step_assembly`: every solid, surface model
+//! and void at each placement of each product occurrence), and every `CLOSED_SHELL` /
+//! `OPEN_SHELL` is turned — once, then placed at each of its instances — into faces on
+//! **exact** mesometry surfaces:
 //!
 //! * `PLANE`, `CYLINDRICAL_SURFACE`, `CONICAL_SURFACE`, `SPHERICAL_SURFACE`,
 //!   `TOROIDAL_SURFACE` are read from the file's own entities (axis placement, radii,
@@ -21,6 +25,14 @@
 //! circle arcs recognised as [`TrimCurve::Arc`], other curves polylines within 1e-3 µm;
 //! curved faces get the (u, v) polygon of their boundary (unwrapped across the seam,
 //! poles of a sphere handled), stored as a [`Trim::Rect`] when it is one.
+//!
+//! A part keeps one feature per face (named after the file's face); in an assembly each
+//! instance is one feature named after its product path and occurrence
+//! (`AS1/LBA/LBRACKET#2`), see [`StepImportReport::instances`]. Closed shells are turned
+//! to enclose a positive volume, voids of a `BREP_WITH_VOIDS` a negative one, so the
+//! volume is outer minus voids. A closed shell whose tessellation is open by more than the
+//! tolerance, a face truck-meshalgo cannot tessellate, AP242 tessellated geometry, a bare
+//! surface and a face outside any shell are errors naming the entity, never a missing face.
 //!
 //! Known pitfalls of truck-stepio 0.3 handled here (see
 //! `cad/tests/data/step-opencascade/README.md`): every `SURFACE_CURVE` is switched to its
