@@ -17,7 +17,7 @@ use std::sync::Mutex;
 
 /// Files agreeing at the last measurement (2026-12-24, branch `step`): the count may only
 /// grow. The target is 28.
-const AGREE_AT_LEAST: usize = 20;
+const AGREE_AT_LEAST: usize = 21;
 
 enum Outcome {
     Agree,

@@ -792,6 +792,33 @@ fn scale_lengths(entities: &mut [EntityInstance], f: f64) {
     }
 }
 
+/// Multiplies the plane angles truck-stepio reads (a `CONICAL_SURFACE`'s semi-angle) by
+/// `f`, the file's angle unit in radians.
+fn scale_angles(entities: &mut [EntityInstance], f: f64) {
+    for e in entities {
+        let recs: Vec<&mut Record> = match e {
+            EntityInstance::Simple { record, .. } => vec![record],
+            EntityInstance::Complex { subsuper, .. } => subsuper.0.iter_mut().collect(),
+        };
+        for r in recs {
+            if r.name != "CONICAL_SURFACE" {
+                continue;
+            }
+            if let Parameter::List(l) = &mut r.parameter {
+                match l.get_mut(3) {
+                    Some(Parameter::Real(x)) => *x *= f,
+                    Some(p @ Parameter::Integer(_)) => {
+                        if let Parameter::Integer(i) = *p {
+                            *p = Parameter::Real(i as f64 * f);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+}
+
 /// Scales every DIRECTION to unit length. ISO 10303-42 defines a direction by its ratios,
 /// normalised where used; truck takes them as written, so the fuzz harness's sphere with
 /// axis ratios (65535, 0, 1) was tessellated as an object 100 m across (4.5 s) while its
@@ -1459,11 +1486,18 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     if (um - 1000.0).abs() > 1e-12 * um {
         scale_lengths(&mut data.entities, um / 1000.0);
     }
+    // And plane angles in radians: truck-stepio takes a cone's semi-angle as radians
+    // whatever the file's unit (CATIA V4 writes degrees: 26.57° read as 26.57 rad made a
+    // surface truck-meshalgo could not tessellate, PRO7071 / PRO10363 of step-real).
+    if (rad - 1.0).abs() > 1e-15 {
+        scale_angles(&mut data.entities, rad);
+    }
     normalize_directions(&mut data.entities).map_err(|why| file_err(path, None, why))?;
     fill_default_ref_directions(&mut data.entities);
     let data = &data;
     let file_um = um;
     let um = 1000.0;
+    let rad = 1.0;
     let mut records: HashMap<u64, Vec<&Record>> = HashMap::new();
     for e in &data.entities {
         match e {
