@@ -1,8 +1,12 @@
 //! STEP AP203 / AP214 import and export (ISO 10303-21 files) through truck-stepio.
 //!
 //! # Import ([`read_step`], [`parse_step`])
-//! The file is tokenised by ruststep and every `CLOSED_SHELL` / `OPEN_SHELL` is turned
-//! into labelled faces on **exact** mesometry surfaces:
+//! The file is read by mesometry's own ISO 10303-21 reader (`step_p21`: comments
+//! anywhere, complex instances, typed parameters, encoded strings; errors with line and
+//! column), its product structure resolved (`step_assembly`: every solid, surface model
+//! and void at each placement of each product occurrence), and every `CLOSED_SHELL` /
+//! `OPEN_SHELL` is turned — once, then placed at each of its instances — into faces on
+//! **exact** mesometry surfaces:
 //!
 //! * `PLANE`, `CYLINDRICAL_SURFACE`, `CONICAL_SURFACE`, `SPHERICAL_SURFACE`,
 //!   `TOROIDAL_SURFACE` are read from the file's own entities (axis placement, radii,
@@ -21,6 +25,14 @@
 //! circle arcs recognised as [`TrimCurve::Arc`], other curves polylines within 1e-3 µm;
 //! curved faces get the (u, v) polygon of their boundary (unwrapped across the seam,
 //! poles of a sphere handled), stored as a [`Trim::Rect`] when it is one.
+//!
+//! A part keeps one feature per face (named after the file's face); in an assembly each
+//! instance is one feature named after its product path and occurrence
+//! (`AS1/LBA/LBRACKET#2`), see [`StepImportReport::instances`]. Closed shells are turned
+//! to enclose a positive volume, voids of a `BREP_WITH_VOIDS` a negative one, so the
+//! volume is outer minus voids. A closed shell whose tessellation is open by more than the
+//! tolerance, a face truck-meshalgo cannot tessellate, AP242 tessellated geometry, a bare
+//! surface and a face outside any shell are errors naming the entity, never a missing face.
 //!
 //! Known pitfalls of truck-stepio 0.3 handled here (see
 //! `cad/tests/data/step-opencascade/README.md`): every `SURFACE_CURVE` is switched to its
@@ -93,11 +105,25 @@ pub struct StepImportReport {
     pub unit_to_micrometres: f64,
     /// Number of shells read.
     pub shells: usize,
-    /// Faces truck-meshalgo could not tessellate (indices into `Model::faces`); their
-    /// triangles are missing from the mesh.
-    pub unmeshed_faces: Vec<usize>,
+    /// The solids (and surface models, and shells no solid lists) of the file at each of
+    /// their placements in the product structure, in the model's face order.
+    pub instances: Vec<StepInstance>,
+    /// Names of the file's products (`PRODUCT`), in file order.
+    pub products: Vec<String>,
+    /// Items of the file's representations that carry no faces and were left out
+    /// (curves, points, annotations …): entity type → count.
+    pub skipped: BTreeMap<String, usize>,
+    /// Closed shells whose tessellation enclosed a negative volume (an outer shell) or a
+    /// positive one (a void of a `BREP_WITH_VOIDS`) and were turned around: a void's faces
+    /// face into the void, whatever flags the writer set.
+    pub shells_reoriented: usize,
     /// Whether the welded tessellation is closed and consistently oriented.
     pub mesh_closed: bool,
+    /// Whether the model bounds a volume: every instance's shells are `CLOSED_SHELL`s
+    /// (whose tessellations were checked to be closed within the tolerance, up to
+    /// T-junction cracks of no width). `false` for a surface model or an open shell: then
+    /// the mesh's volume means nothing.
+    pub closed: bool,
     /// Edge-use statistics of the welded tessellation.
     pub closedness: ClosednessReport,
     /// Faces whose outward side from the file's flags (`same_sense` × `ORIENTED_FACE`
@@ -121,8 +147,24 @@ pub struct StepImportReport {
     pub estimated_triangles: usize,
 }
 
+/// One solid instance of a STEP file (see [`StepImportReport::instances`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StepInstance {
+    /// `product/…/product#n` for an assembly instance (the model's feature of its faces),
+    /// or the item's `#id TYPE` for a part.
+    pub name: String,
+    /// The entity carrying the shells, `#id TYPE` (`#89 MANIFOLD_SOLID_BREP`).
+    pub item: String,
+    /// Its shells, `#id TYPE`, voids marked `(void)`.
+    pub shells: Vec<String>,
+    /// Whether every shell is a `CLOSED_SHELL`.
+    pub closed: bool,
+    /// Faces of the instance (a range of `Model::faces`).
+    pub faces: std::ops::Range<usize>,
+}
+
 fn file_err(path: &Path, line: Option<usize>, message: impl Into<String>) -> CadError {
-    CadError::File { path: path.display().to_string(), line, message: message.into() }
+    CadError::File { path: path.display().to_string(), line, column: None, message: message.into() }
 }
 
 /// Reads a STEP file (AP203 / AP214) into a [`Model`] in micrometres; see the module docs.
@@ -176,19 +218,19 @@ pub fn parse_step_with(text: &str, path: &Path, opts: &StepReadOptions) -> Resul
 }
 
 /// The parsed entities of the DATA section, by id.
-struct Ast<'a> {
-    records: HashMap<u64, Vec<&'a Record>>,
+pub(crate) struct Ast<'a> {
+    pub(crate) records: HashMap<u64, Vec<&'a Record>>,
 }
 
 impl<'a> Ast<'a> {
-    fn name(&self, id: u64) -> String {
+    pub(crate) fn name(&self, id: u64) -> String {
         match self.records.get(&id) {
             None => "(missing)".into(),
             Some(r) => r.iter().map(|r| r.name.as_str()).collect::<Vec<_>>().join(" "),
         }
     }
     /// The simple record `id` (or the record called `name` of a complex entity).
-    fn record(&self, id: u64, name: Option<&str>) -> Option<&'a Record> {
+    pub(crate) fn record(&self, id: u64, name: Option<&str>) -> Option<&'a Record> {
         let rs = self.records.get(&id)?;
         match name {
             None if rs.len() == 1 => Some(rs[0]),
@@ -196,7 +238,7 @@ impl<'a> Ast<'a> {
             Some(n) => rs.iter().copied().find(|r| r.name == n),
         }
     }
-    fn has(&self, id: u64, name: &str) -> bool {
+    pub(crate) fn has(&self, id: u64, name: &str) -> bool {
         self.records.get(&id).is_some_and(|rs| rs.iter().any(|r| r.name == name))
     }
 }
@@ -208,14 +250,14 @@ pub(crate) fn params(r: &Record) -> &[Parameter] {
     }
 }
 
-fn as_ref(p: &Parameter) -> Option<u64> {
+pub(crate) fn as_ref(p: &Parameter) -> Option<u64> {
     match p {
         Parameter::Ref(Name::Entity(i)) => Some(*i),
         _ => None,
     }
 }
 
-fn as_real(p: &Parameter) -> Option<f64> {
+pub(crate) fn as_real(p: &Parameter) -> Option<f64> {
     match p {
         Parameter::Real(x) => Some(*x),
         Parameter::Integer(i) => Some(*i as f64),
@@ -224,14 +266,14 @@ fn as_real(p: &Parameter) -> Option<f64> {
     }
 }
 
-fn as_list(p: &Parameter) -> Option<&[Parameter]> {
+pub(crate) fn as_list(p: &Parameter) -> Option<&[Parameter]> {
     match p {
         Parameter::List(l) => Some(l),
         _ => None,
     }
 }
 
-fn as_bool(p: &Parameter) -> Option<bool> {
+pub(crate) fn as_bool(p: &Parameter) -> Option<bool> {
     match p {
         Parameter::Enumeration(e) if e == "T" => Some(true),
         Parameter::Enumeration(e) if e == "F" => Some(false),
@@ -239,7 +281,7 @@ fn as_bool(p: &Parameter) -> Option<bool> {
     }
 }
 
-fn as_str(p: &Parameter) -> Option<&str> {
+pub(crate) fn as_str(p: &Parameter) -> Option<&str> {
     match p {
         Parameter::String(s) => Some(s),
         _ => None,
@@ -367,7 +409,7 @@ fn shell_faces(ast: &Ast, shell_id: u64, path: &Path) -> Result<Vec<StepFace>, C
 }
 
 /// Axis-placement frame (origin, z, x) of an `AXIS2_PLACEMENT_3D`, in file units.
-fn placement3d(ast: &Ast, id: u64) -> Option<(Point3, Vector3, Vector3)> {
+pub(crate) fn placement3d(ast: &Ast, id: u64) -> Option<(Point3, Vector3, Vector3)> {
     let r = ast.record(id, Some("AXIS2_PLACEMENT_3D"))?;
     let p = params(r);
     let loc = point(ast, as_ref(p.get(1)?)?)?;
@@ -750,6 +792,33 @@ fn scale_lengths(entities: &mut [EntityInstance], f: f64) {
     }
 }
 
+/// Multiplies the plane angles truck-stepio reads (a `CONICAL_SURFACE`'s semi-angle) by
+/// `f`, the file's angle unit in radians.
+fn scale_angles(entities: &mut [EntityInstance], f: f64) {
+    for e in entities {
+        let recs: Vec<&mut Record> = match e {
+            EntityInstance::Simple { record, .. } => vec![record],
+            EntityInstance::Complex { subsuper, .. } => subsuper.0.iter_mut().collect(),
+        };
+        for r in recs {
+            if r.name != "CONICAL_SURFACE" {
+                continue;
+            }
+            if let Parameter::List(l) = &mut r.parameter {
+                match l.get_mut(3) {
+                    Some(Parameter::Real(x)) => *x *= f,
+                    Some(p @ Parameter::Integer(_)) => {
+                        if let Parameter::Integer(i) = *p {
+                            *p = Parameter::Real(i as f64 * f);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+}
+
 /// Scales every DIRECTION to unit length. ISO 10303-42 defines a direction by its ratios,
 /// normalised where used; truck takes them as written, so the fuzz harness's sphere with
 /// axis ratios (65535, 0, 1) was tessellated as an object 100 m across (4.5 s) while its
@@ -782,6 +851,59 @@ fn normalize_directions(entities: &mut [EntityInstance]) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// Writes out the reference direction of every `AXIS2_PLACEMENT_3D` that omits it (`$`)
+/// while its axis is the x axis. ISO 10303-42 then takes the y axis; truck-stepio takes
+/// x whatever the axis, orthogonalises it to nothing and builds a frame of NaNs (a CATIA
+/// V5 bracket of step-real: circles on x-axis placements, which then panicked truck's
+/// circle division). A new `DIRECTION('',(0.,1.,0.))` entity is added for them.
+fn fill_default_ref_directions(entities: &mut Vec<EntityInstance>) {
+    let mut x_axes: HashSet<u64> = HashSet::new();
+    let mut max_id = 0;
+    for e in entities.iter() {
+        let (id, recs): (u64, Vec<&Record>) = match e {
+            EntityInstance::Simple { id, record } => (*id, vec![record]),
+            EntityInstance::Complex { id, subsuper } => (*id, subsuper.0.iter().collect()),
+        };
+        max_id = max_id.max(id);
+        for r in recs {
+            if r.name != "DIRECTION" {
+                continue;
+            }
+            let Some(v) = params(r).get(1).and_then(as_list).map(|l| l.iter().filter_map(as_real).collect::<Vec<f64>>()) else { continue };
+            // Normalised already (normalize_directions).
+            if v.len() == 3 && v[1].hypot(v[2]) < 1e-9 {
+                x_axes.insert(id);
+            }
+        }
+    }
+    let y_id = max_id + 1;
+    let mut used = false;
+    for e in entities.iter_mut() {
+        let EntityInstance::Simple { record, .. } = e else { continue };
+        if record.name != "AXIS2_PLACEMENT_3D" {
+            continue;
+        }
+        let Parameter::List(l) = &mut record.parameter else { continue };
+        let on_x = l.get(2).and_then(as_ref).is_some_and(|d| x_axes.contains(&d));
+        if on_x && matches!(l.get(3), Some(Parameter::NotProvided)) {
+            l[3] = Parameter::Ref(Name::Entity(y_id));
+            used = true;
+        }
+    }
+    if used {
+        entities.push(EntityInstance::Simple {
+            id: y_id,
+            record: Record {
+                name: "DIRECTION".into(),
+                parameter: Parameter::List(vec![
+                    Parameter::String(String::new()),
+                    Parameter::List(vec![Parameter::Real(0.0), Parameter::Real(1.0), Parameter::Real(0.0)]),
+                ]),
+            },
+        });
+    }
 }
 
 /// Largest length (mm) a coordinate or radius may have: 10 m, far beyond any part
@@ -1098,54 +1220,254 @@ fn budget_tolerance(shells: &[(&CShell, Vec<Option<UvRange>>)], asked: f64, star
     Budgeted { tolerance: asked, estimate: n, rejected: None }
 }
 
-/// The line of the second `#id =` in `text` (the duplicate definition), if it can be found.
-fn duplicate_line(text: &str, id: u64) -> Option<usize> {
-    let tag = format!("#{id}");
-    let mut found = 0;
-    for (i, line) in text.lines().enumerate() {
-        let l = line.trim_start();
-        if let Some(rest) = l.strip_prefix(&tag) {
-            if rest.trim_start().starts_with('=') && !rest.starts_with(|c: char| c.is_ascii_digit()) {
-                found += 1;
-                if found == 2 {
-                    return Some(i + 1);
+/// The largest radius (mm; the data are in mm here) of a CIRCLE, or semi-axis of an
+/// ELLIPSE, in the file.
+fn largest_circle_mm(ast: &Ast) -> f64 {
+    let mut r: f64 = 0.0;
+    for rs in ast.records.values() {
+        for rec in rs {
+            let idx: &[usize] = match rec.name.as_str() {
+                "CIRCLE" => &[2],
+                "ELLIPSE" => &[2, 3],
+                _ => continue,
+            };
+            for &i in idx {
+                if let Some(x) = params(rec).get(i).and_then(as_real) {
+                    if x.is_finite() {
+                        r = r.max(x.abs());
+                    }
                 }
             }
         }
     }
-    None
+    r
+}
+
+/// The widest gap of a tessellation: the boundary vertex (an end of a triangle edge used
+/// once) farthest from the boundary of every other face, as `(face index, distance µm)`,
+/// if that distance exceeds `tol` — or if the check would cost more than ~10⁸ distance
+/// evaluations (then reported as an infinite gap: not verified is not accepted).
+fn tessellation_gap(mesh: &TriMesh, tol: f64) -> Option<(usize, f64)> {
+    let mut uses: HashMap<(u32, u32), (u32, u32)> = HashMap::new();
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (tri[k], tri[(k + 1) % 3]);
+            let e = uses.entry((a.min(b), a.max(b))).or_insert((0, mesh.face_ids[t]));
+            e.0 += 1;
+        }
+    }
+    let segments: Vec<(u32, u32, u32)> = uses.iter().filter(|(_, v)| v.0 == 1).map(|(k, v)| (k.0, k.1, v.1)).collect();
+    if segments.is_empty() {
+        return None;
+    }
+    let cell = tol.max(1e-9);
+    let key = |p: &Point3| [(p.x / cell).floor() as i64, (p.y / cell).floor() as i64, (p.z / cell).floor() as i64];
+    let mut grid: HashMap<[i64; 3], Vec<(u32, u32)>> = HashMap::new();
+    for &(a, b, f) in &segments {
+        for v in [a, b] {
+            grid.entry(key(&mesh.vertices[v as usize])).or_default().push((v, f));
+        }
+    }
+    // Vertices with a vertex of another face's boundary within `tol`: closed up to the weld.
+    let mut far: Vec<(u32, u32)> = Vec::new();
+    let mut seen = HashSet::new();
+    for &(a, b, f) in &segments {
+        for v in [a, b] {
+            if !seen.insert((v, f)) {
+                continue;
+            }
+            let p = mesh.vertices[v as usize];
+            let k = key(&p);
+            let mut near = false;
+            'cells: for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        for &(w, g) in grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz]).into_iter().flatten() {
+                            if g != f && (mesh.vertices[w as usize] - p).norm() <= tol {
+                                near = true;
+                                break 'cells;
+                            }
+                        }
+                    }
+                }
+            }
+            if !near {
+                far.push((v, f));
+            }
+        }
+    }
+    if far.is_empty() {
+        return None;
+    }
+    if far.len() as f64 * segments.len() as f64 > 1e8 {
+        return Some((far[0].1 as usize, f64::INFINITY));
+    }
+    // The rest: distance to the other faces' boundary segments (T-junctions).
+    let mut worst: Option<(usize, f64)> = None;
+    for (v, f) in far {
+        let p = mesh.vertices[v as usize];
+        let d = segments
+            .iter()
+            .filter(|s| s.2 != f)
+            .map(|&(a, b, _)| {
+                let (a, b) = (mesh.vertices[a as usize], mesh.vertices[b as usize]);
+                let ab = b - a;
+                let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-300)).clamp(0.0, 1.0);
+                (a + ab * t - p).norm()
+            })
+            .fold(f64::INFINITY, f64::min);
+        if d > tol && worst.is_none_or(|(_, w)| d > w) {
+            worst = Some((f as usize, d));
+        }
+    }
+    worst
+}
+
+/// One shell, converted and tessellated in its own coordinates (µm).
+struct ShellMesh {
+    faces: Vec<Face>,
+    /// The file's face names (may be empty).
+    face_names: Vec<String>,
+    /// Welded; `face_ids` index `faces`.
+    mesh: TriMesh,
+    /// `(face entity, surface entity)` of each face, for messages.
+    step_faces: Vec<(u64, u64)>,
+}
+
+/// Turns closed shells whose tessellation encloses the wrong sign of volume around, then
+/// places every instance of `structure`: its shells' faces and triangles moved to the
+/// instance's placement. A part (no product nesting) keeps one feature per face named
+/// after the file's face; in an assembly each instance is one feature named after its
+/// product path and occurrence number (`AS1/L-BRACKET#2`).
+fn place_instances(
+    ast: &Ast,
+    structure: &crate::step_assembly::Structure,
+    meshed: &mut HashMap<u64, ShellMesh>,
+    report: &mut StepImportReport,
+    path: &Path,
+    tolerance_um: f64,
+) -> Result<(Vec<Face>, Vec<Feature>, TriMesh), CadError> {
+    let voids: HashSet<u64> = structure.instances.iter().flat_map(|i| i.shells.iter().filter(|s| s.1).map(|s| s.0)).collect();
+    let mut ids: Vec<u64> = meshed.keys().copied().collect();
+    ids.sort_unstable();
+    for sid in ids {
+        let sm = meshed.get_mut(&sid).unwrap_or_else(|| unreachable!());
+        if !ast.has(sid, "CLOSED_SHELL") {
+            continue;
+        }
+        // A closed shell whose tessellation is open beyond the tessellation tolerance has
+        // lost or mis-trimmed a face: its area and volume would be silently wrong. Refused,
+        // naming the face. (truck-meshalgo leaves T-junctions where two faces divide a shared
+        // edge differently: cracks of no width, which change neither area nor volume.)
+        if let Some((f, gap)) = tessellation_gap(&sm.mesh, tolerance_um) {
+            return Err(CadError::Unsupported(format!(
+                "{}: CLOSED_SHELL #{sid}: its tessellation is open: face #{} (entity #{} {}) ends {gap:.3} µm from the \
+                 faces it shares edges with, more than the {tolerance_um} µm tolerance (truck-meshalgo could not trim it)",
+                path.display(),
+                sm.step_faces[f].0,
+                sm.step_faces[f].1,
+                ast.name(sm.step_faces[f].1)
+            )));
+        }
+        let v = sm.mesh.volume();
+        if (v < 0.0) != voids.contains(&sid) {
+            for t in &mut sm.mesh.triangles {
+                t.swap(1, 2);
+            }
+            for f in &mut sm.faces {
+                f.reversed = !f.reversed;
+            }
+            report.shells_reoriented += 1;
+        }
+    }
+    let assembly = structure.instances.iter().any(|i| i.path.len() >= 2);
+    let mut faces: Vec<Face> = Vec::new();
+    let mut features: Vec<Feature> = Vec::new();
+    let mut mesh = TriMesh::default();
+    let mut names = HashSet::new();
+    let mut per_path: HashMap<String, usize> = HashMap::new();
+    for inst in &structure.instances {
+        let identity = inst.placement == nalgebra::Isometry3::identity();
+        // The structure is in mm (the data were scaled), the model in µm.
+        let mut iso = inst.placement;
+        iso.translation.vector *= 1000.0;
+        let name = if assembly {
+            let base = if inst.path.is_empty() { format!("#{} {}", inst.item, inst.kind) } else { inst.path.join("/") };
+            let n = per_path.entry(base.clone()).or_insert(0);
+            *n += 1;
+            format!("{base}#{n}")
+        } else {
+            format!("#{} {}", inst.item, inst.kind)
+        };
+        let feature = assembly.then(|| {
+            features.push(Feature::new(name.clone(), None));
+            FeatureId((features.len() - 1) as u32)
+        });
+        let first = faces.len();
+        for &(sid, _) in &inst.shells {
+            let sm = meshed.get(&sid).ok_or_else(|| {
+                file_err(path, None, format!("{} #{}: its shell #{sid} {} is not a CLOSED_SHELL or OPEN_SHELL", inst.kind, inst.item, ast.name(sid)))
+            })?;
+            let base = faces.len();
+            for (k, f) in sm.faces.iter().enumerate() {
+                let mut f = if identity {
+                    f.clone()
+                } else {
+                    crate::step_assembly::moved_face(f, &iso).map_err(|why| file_err(path, None, format!("instance {name}: {why}")))?
+                };
+                f.feature = Some(match feature {
+                    Some(id) => id,
+                    None => {
+                        let fi = base + k;
+                        let own = &sm.face_names[k];
+                        let mut fname = if own.is_empty() { format!("face {fi}") } else { own.clone() };
+                        if !names.insert(fname.clone()) {
+                            fname = format!("{fname} (face {fi})");
+                            names.insert(fname.clone());
+                        }
+                        features.push(Feature::new(fname, None));
+                        FeatureId((features.len() - 1) as u32)
+                    }
+                });
+                faces.push(f);
+            }
+            let b = mesh.vertices.len() as u32;
+            mesh.vertices.extend(sm.mesh.vertices.iter().map(|p| if identity { *p } else { iso * p }));
+            mesh.triangles.extend(sm.mesh.triangles.iter().map(|t| [t[0] + b, t[1] + b, t[2] + b]));
+            mesh.face_ids.extend(sm.mesh.face_ids.iter().map(|&f| f + base as u32));
+        }
+        report.instances.push(StepInstance {
+            name,
+            item: format!("#{} {}", inst.item, inst.kind),
+            shells: inst.shells.iter().map(|&(s, v)| format!("#{s} {}{}", ast.name(s), if v { " (void)" } else { "" })).collect(),
+            closed: inst.shells.iter().all(|&(s, _)| ast.has(s, "CLOSED_SHELL")),
+            faces: first..faces.len(),
+        });
+    }
+    report.closed = !report.instances.is_empty() && report.instances.iter().all(|i| i.closed);
+    report.products = structure.products.clone();
+    report.skipped = structure.skipped.clone();
+    Ok((faces, features, mesh))
 }
 
 fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, StepImportReport), CadError> {
-    // ruststep's parser and its entity resolution recurse without a bound: refuse what
-    // would overflow the stack (an abort, not a panic) before they see it.
-    if let Some(line) = crate::step_graph::too_deep_nesting(text) {
-        return Err(file_err(
-            path,
-            Some(line),
-            format!("parentheses nest deeper than {} levels; no STEP entity needs that", crate::step_graph::MAX_NESTING),
-        ));
-    }
-    let exchange = ruststep::parser::parse(text).map_err(|e| {
-        let msg = e.to_string();
-        // nom's rendered error names the line: "at line 12:" / "0: at line 12, in …".
-        let line = msg.split("line ").nth(1).and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok());
-        let first = msg.lines().nth(1).unwrap_or("syntax error").trim().to_string();
-        file_err(path, line, format!("not a valid ISO 10303-21 file: {first}"))
+    // The reader bounds the nesting of parameter lists (MAX_NESTING), so neither it nor
+    // truck-stepio's resolution of the records can overflow the stack on them.
+    let parsed = crate::step_p21::read(text).map_err(|e| CadError::File {
+        path: path.display().to_string(),
+        line: Some(e.line),
+        column: Some(e.column),
+        message: format!("not a valid ISO 10303-21 file: {}", e.message),
     })?;
-    let data0 = exchange.data.first().ok_or_else(|| file_err(path, None, "no DATA section"))?;
+    let data0 = &parsed.section;
     // Instance names are unique (ISO 10303-21 §11). A duplicate would let the checks below
     // see one entity and truck-stepio resolve the other: the fuzz harness found a PCURVE
     // and a context both named #341, a reference cycle only truck saw (stack overflow).
     {
         let mut seen = HashSet::new();
-        for e in &data0.entities {
-            let id = match e {
-                EntityInstance::Simple { id, .. } | EntityInstance::Complex { id, .. } => *id,
-            };
+        for &(id, line) in &parsed.lines {
             if !seen.insert(id) {
-                let line = duplicate_line(text, id);
-                return Err(file_err(path, line, format!("entity #{id} is defined twice; instance names must be unique")));
+                return Err(file_err(path, Some(line), format!("entity #{id} is defined twice; instance names must be unique")));
             }
         }
     }
@@ -1164,10 +1486,18 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     if (um - 1000.0).abs() > 1e-12 * um {
         scale_lengths(&mut data.entities, um / 1000.0);
     }
+    // And plane angles in radians: truck-stepio takes a cone's semi-angle as radians
+    // whatever the file's unit (CATIA V4 writes degrees: 26.57° read as 26.57 rad made a
+    // surface truck-meshalgo could not tessellate, PRO7071 / PRO10363 of step-real).
+    if (rad - 1.0).abs() > 1e-15 {
+        scale_angles(&mut data.entities, rad);
+    }
     normalize_directions(&mut data.entities).map_err(|why| file_err(path, None, why))?;
+    fill_default_ref_directions(&mut data.entities);
     let data = &data;
     let file_um = um;
     let um = 1000.0;
+    let rad = 1.0;
     let mut records: HashMap<u64, Vec<&Record>> = HashMap::new();
     for e in &data.entities {
         match e {
@@ -1182,6 +1512,7 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     shells.sort_unstable();
     crate::step_graph::check_reference_graph(&ast.records, &shells).map_err(|why| file_err(path, None, why))?;
     crate::step_graph::check_placements(&ast.records).map_err(|why| file_err(path, None, why))?;
+    let structure = crate::step_assembly::structure(&ast, &shells).map_err(|why| file_err(path, None, why))?;
     // The tessellation's budget: at most ~2·10⁶ chordal tolerances across the part, so a
     // surface metres across is meshed coarser instead of for ever (a 1 mm LIGA part keeps
     // the asked tolerance up to a 100 mm part).
@@ -1194,7 +1525,19 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     let mut shell_ids: Vec<u64> = table.shell.keys().copied().collect();
     shell_ids.sort_unstable();
     if shell_ids.is_empty() {
-        return Err(file_err(path, None, "no CLOSED_SHELL or OPEN_SHELL: the file holds no B-rep solid"));
+        let reps: Vec<String> = {
+            let mut r: Vec<u64> = ast.records.keys().copied().filter(|&i| ast.name(i).ends_with("SHAPE_REPRESENTATION")).collect();
+            r.sort_unstable();
+            r.iter().take(3).map(|&i| format!("#{i} {}", ast.name(i))).collect()
+        };
+        return Err(file_err(
+            path,
+            None,
+            format!(
+                "no CLOSED_SHELL or OPEN_SHELL: the file holds no B-rep solid or surface model (representations: {})",
+                if reps.is_empty() { "none".to_string() } else { reps.join(", ") }
+            ),
+        ));
     }
     let mut report = StepImportReport { unit: units_enum(file_um), unit_to_micrometres: file_um, shells: shell_ids.len(), ..Default::default() };
     // Smallest radius of an elementary sphere, cylinder or torus (µm): the triangle budget
@@ -1328,7 +1671,7 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                 edge_ids.len().max(cs.edges.len())
             )));
         }
-        converted.push((step_faces, cs));
+        converted.push((sid, step_faces, cs));
     }
     // The tessellation tolerance. truck-meshalgo's parameter division of spheres
     // overshoots the requested tolerance by up to 2× (measured: 0.0999 µm asked 0.05):
@@ -1338,9 +1681,18 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     // until it fits — never past half the smallest elementary radius, which stays above
     // twice the tolerance truck is given, as `small` requires.
     let mut tol_mm = 0.5 * chordal / 1000.0;
+    // truck divides a circle as a unit circle scaled by its radius, at the tolerance over
+    // the radius, and panics below its TOLERANCE (1e-6): a 64 mm bore cannot be divided
+    // finer than 0.064 µm (measured: three CAD parts of step-real, "tolerance must be no
+    // less than 1e-6"). The tolerance is raised to what the largest circle allows.
+    let circle_floor = 1.01 * tm::TOLERANCE * largest_circle_mm(&ast);
+    let circle_raised = circle_floor > tol_mm;
+    if circle_raised {
+        tol_mm = circle_floor;
+    }
     {
         let shells: Vec<(&CShell, Vec<Option<UvRange>>)> =
-            converted.iter().map(|(_, cs)| (cs, (0..cs.faces.len()).map(|f| face_uv_range(cs, f)).collect())).collect();
+            converted.iter().map(|(_, _, cs)| (cs, (0..cs.faces.len()).map(|f| face_uv_range(cs, f)).collect())).collect();
         // The search starts at 1/512 of the part: a few hundred divisions a face at most.
         // Never coarser than the part itself.
         let cap = (0.25 * min_radius / 1000.0).min(extent_mm);
@@ -1363,6 +1715,11 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                     2.0 * b.tolerance * 1000.0
                 ),
             });
+        } else if circle_raised {
+            report.tolerance_raised_for = Some(format!(
+                "circle radius: truck-meshalgo divides a circle no finer than 1e-6 of its radius; the largest is {} mm",
+                circle_floor / (1.01 * tm::TOLERANCE)
+            ));
         } else if chordal > opts.chordal_tolerance {
             report.tolerance_raised_for = Some(format!(
                 "part extent: {extent_mm} mm is more than 2·10⁶ asked tolerances across"
@@ -1372,18 +1729,19 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
     }
     let chordal = 2.0 * tol_mm * 1000.0;
     report.tessellation_tolerance_um = chordal;
-    let mut faces: Vec<Face> = Vec::new();
-    let mut features: Vec<Feature> = Vec::new();
-    let mut mesh = TriMesh::default();
-    let mut names = HashSet::new();
-    for (step_faces, cs) in converted {
+    // Each shell is converted and tessellated once, in its own coordinates; the instances
+    // of the product structure are placed copies of it.
+    let mut meshed_shells: HashMap<u64, ShellMesh> = HashMap::new();
+    for (sid, step_faces, cs) in converted {
+        let mut faces: Vec<Face> = Vec::new();
+        let mut mesh = TriMesh::default();
+        let mut face_names: Vec<String> = Vec::new();
         // From here on truck coordinates are mm: 1000 µm each.
         let k_um = 1000.0;
         let meshed = cs.robust_triangulation(tol_mm);
         let edge_points = EdgePoints::new(meshed.edges.iter().flat_map(|e| e.curve.iter().copied()), snap_distance(tol_mm));
-        let base_face = faces.len();
         for (k, sf) in step_faces.iter().enumerate() {
-            let fi = base_face + k;
+            let fi = k;
             let ctx = |why: String| {
                 CadError::Unsupported(format!("{}: face #{} (entity #{} {}): {why}", path.display(), sf.id, sf.surface_id, ast.name(sf.surface_id)))
             };
@@ -1436,13 +1794,8 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                 s => curved_trim(s, &loops).map_err(&ctx)?,
             };
             *report.step_surface_counts.entry(ast.name(sf.surface_id)).or_insert(0) += 1;
-            let mut fname = if sf.name.trim().is_empty() { format!("face {fi}") } else { sf.name.clone() };
-            if !names.insert(fname.clone()) {
-                fname = format!("{fname} (face {fi})");
-                names.insert(fname.clone());
-            }
-            features.push(Feature::new(fname, None));
-            let mut face = Face::new(surface, flag_rev, trim, Some(FeatureId(fi as u32)));
+            face_names.push(sf.name.trim().to_string());
+            let mut face = Face::new(surface, flag_rev, trim, None);
             // Triangles of this face (truck orients them outward already).
             match &meshed.faces[k].surface {
                 Some(poly) => {
@@ -1469,22 +1822,25 @@ fn import(text: &str, path: &Path, opts: &StepReadOptions) -> Result<(Model, Ste
                         report.orientation_flips += 1;
                     }
                     if mesh.triangles.len() == t0 {
-                        report.unmeshed_faces.push(fi);
+                        return Err(ctx("truck-meshalgo made no triangles for the face (a missing face would be \
+                                        silently wrong)".into()));
                     }
                 }
-                None => report.unmeshed_faces.push(fi),
+                None => return Err(ctx("truck-meshalgo could not tessellate the face".into())),
             }
             faces.push(face);
         }
-    }
-    let size = mesh.bounds().map(|(a, b)| (b - a).norm()).unwrap_or(1.0).max(1.0);
+        let size = mesh.bounds().map(|(a, b)| (b - a).norm()).unwrap_or(1.0).max(1.0);
     // Faces share their edges' polylines, but the robust triangulation re-projects the
     // boundary points onto each face's surface: the two copies of a shared point agree to
     // ~1e-9 of the part size (measured: welding at 1e-9 leaves the filleted box open, at
     // 1e-8 it closes), or worse on a NURBS (1.4e-7 on the spring), which `snap_boundary`
     // has already put back on the edge's points. Weld at 1e-7 of the size — 0.1 nm on a
     // 1 mm part, far below any triangle edge and the chordal tolerance.
-    mesh.weld(1e-7 * size);
+        mesh.weld(1e-7 * size);
+        meshed_shells.insert(sid, ShellMesh { faces, face_names, mesh, step_faces: step_faces.iter().map(|f| (f.id, f.surface_id)).collect() });
+    }
+    let (faces, features, mesh) = place_instances(&ast, &structure, &mut meshed_shells, &mut report, path, chordal)?;
     report.closedness = mesh.check_closed();
     report.mesh_closed = report.closedness.is_closed_and_oriented();
     let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "step".into());
