@@ -1,4 +1,4 @@
-//! The check of `../shared/data/step-real/compare.py`, in the test suite: `mesometry info
+//! The check of `compare.py` (a copy of `../shared/data/step-real` is in `cad/tests/data/step-real`), in the test suite: `mesometry info
 //! --json` on 30 STEP files written by 20 CAD systems, against OpenCascade 7.9's reading of
 //! each (`occ.json`). A file *agrees* when its face count, area (1e-4 relative), bounding
 //! box (1e-3 of the diagonal) and — for a closed solid — volume (1e-4 relative) match; it is
@@ -83,10 +83,10 @@ fn judge(file: &Path, occ: &Value) -> Outcome {
 
 #[test]
 fn real_step_files_agree_with_opencascade_or_are_refused() {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/step-real");
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("cad/tests/data/step-real");
     let occ: Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join("occ.json"))
-            .unwrap_or_else(|e| panic!("{}: {e} (the shared reference data, ../shared/data/step-real)", dir.display())),
+            .unwrap_or_else(|e| panic!("{}: {e} (the real-CAD STEP corpus, a copy of ../shared/data/step-real)", dir.display())),
     )
     .unwrap();
     let files: Vec<(String, Value)> = occ.as_object().unwrap().iter().filter(|(_, r)| r.get("error").is_none()).map(|(k, v)| (k.clone(), v.clone())).collect();

@@ -1,4 +1,4 @@
-//! Product structure and B-rep forms of real STEP files (`../shared/data/step-real`):
+//! Product structure and B-rep forms of real STEP files (`tests/data/step-real`, a copy of `../shared/data/step-real`):
 //! assembly instances at their placements, shared parts at each use, solids with voids,
 //! open shells. The figures compared with are OpenCascade 7.9's (`occ.json`).
 use mesometry_cad::step::read_step;
@@ -6,7 +6,7 @@ use std::collections::{BTreeMap, HashSet};
 use std::path::PathBuf;
 
 fn real(file: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/step-real").join(file)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/step-real").join(file)
 }
 
 /// The CAx-IF AS1 assembly (MicroStation): 18 solid instances of 5 parts, nested three
