@@ -387,6 +387,46 @@ fn path_polygon(xy: &[[i64; 2]], width: i64, pathtype: i16, ext: [i64; 2]) -> Ve
     out
 }
 
+/// The first two edges of a closed grid polygon that cross properly (each through the
+/// other's interior, not collinear): GDSII forbids such boundaries. Edges that touch at
+/// a vertex or overlap collinearly — a keyhole's cut line — are allowed. Exact in i128.
+fn proper_crossing(p: &[[i64; 2]]) -> Option<(usize, usize)> {
+    let n = p.len();
+    let orient = |a: [i64; 2], b: [i64; 2], c: [i64; 2]| -> i128 {
+        ((b[0] - a[0]) as i128 * (c[1] - a[1]) as i128 - (b[1] - a[1]) as i128 * (c[0] - a[0]) as i128).signum()
+    };
+    let bbox: Vec<[i64; 4]> = (0..n)
+        .map(|i| {
+            let (a, b) = (p[i], p[(i + 1) % n]);
+            [a[0].min(b[0]), a[0].max(b[0]), a[1].min(b[1]), a[1].max(b[1])]
+        })
+        .collect();
+    // Sweep on x: edges sorted by their left end; only overlapping spans are tested.
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by_key(|&i| bbox[i][0]);
+    for (k, &i) in order.iter().enumerate() {
+        for &j in &order[k + 1..] {
+            if bbox[j][0] > bbox[i][1] {
+                break;
+            }
+            if bbox[j][2] > bbox[i][3] || bbox[i][2] > bbox[j][3] {
+                continue;
+            }
+            let (a, b, c, d) = (p[i], p[(i + 1) % n], p[j], p[(j + 1) % n]);
+            let (o1, o2, o3, o4) = (orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b));
+            if o1 * o2 < 0 && o3 * o4 < 0 {
+                return Some((i.min(j), i.max(j)));
+            }
+        }
+    }
+    None
+}
+
+/// Most placements a flattened hierarchy may have (10⁴ gears by AREF are 10⁴).
+const MAX_PLACEMENTS: i64 = 10_000_000;
+/// Most polygons a flattened layout may have.
+const MAX_ELEMENTS: usize = 10_000_000;
+
 /// The flattened polygons of a library under `top`.
 fn flatten(path: &str, lib: &Library, top: &str, report: &mut ReadReport) -> Result<Vec<FlatPolygon>, MaskError> {
     let cells: HashMap<&str, &Vec<Element>> = lib.cells.iter().map(|(n, e)| (n.as_str(), e)).collect();
@@ -419,6 +459,13 @@ fn flatten(path: &str, lib: &Library, top: &str, report: &mut ReadReport) -> Res
                 Ok([r[0] as i64, r[1] as i64])
             };
             match e {
+                Element::Boundary { layer, xy, offset } if report.elements >= MAX_ELEMENTS => {
+                    return Err(MaskError::Unsupported {
+                        path: path.into(),
+                        location: format!("byte {offset}"),
+                        message: format!("the flattened layout exceeds {MAX_ELEMENTS} polygons (layer {layer}, {} points)", xy.len()),
+                    });
+                }
                 Element::Boundary { layer, xy, offset } => {
                     let mut pts = xy[..xy.len() - 1]
                         .iter()
@@ -429,6 +476,13 @@ fn flatten(path: &str, lib: &Library, top: &str, report: &mut ReadReport) -> Res
                     out.push(FlatPolygon { layer: layer.clone(), points: pts, offset: *offset });
                 }
                 Element::Path { layer, xy, width, pathtype, ext, offset } => {
+                    if report.elements >= MAX_ELEMENTS {
+                        return Err(MaskError::Unsupported {
+                            path: path.into(),
+                            location: format!("byte {offset}"),
+                            message: format!("the flattened layout exceeds {MAX_ELEMENTS} polygons"),
+                        });
+                    }
                     let poly = path_polygon(xy, *width, *pathtype, *ext);
                     let pts = poly.into_iter().map(|p| round(p, *offset)).collect::<Result<Vec<_>, _>>()?;
                     report.elements += 1;
@@ -458,6 +512,16 @@ fn flatten(path: &str, lib: &Library, top: &str, report: &mut ReadReport) -> Res
                     } else {
                         ([0.0; 2], [0.0; 2])
                     };
+                    // A bound on the flattened size, so that a hostile or corrupted
+                    // hierarchy (an AREF of 32767 × 32767, nested arrays) is an error,
+                    // not an exhausted memory.
+                    if report.placements as i64 + rows * cols > MAX_PLACEMENTS {
+                        return Err(MaskError::Unsupported {
+                            path: path.into(),
+                            location: format!("byte {offset} (reference record)"),
+                            message: format!("the flattened hierarchy exceeds {MAX_PLACEMENTS} placements"),
+                        });
+                    }
                     for r in 0..*rows {
                         for c in 0..*cols {
                             let t = [o[0] + c as f64 * cv[0] + r as f64 * rv[0], o[1] + c as f64 * cv[1] + r as f64 * rv[1]];
@@ -732,6 +796,20 @@ pub fn parse_gds(bytes: &[u8], path: &str, opts: &GdsOptions) -> Result<MaskLayo
     let mut loops = Vec::new();
     for (layer, ps) in by_layer {
         report.polygons_before_union += ps.len();
+        for p in &ps {
+            let pts = &p.points;
+            if let Some((i, j)) = proper_crossing(pts) {
+                let q = |k: usize| pts[k % pts.len()];
+                return Err(MaskError::Malformed {
+                    path: path.into(),
+                    location: format!("byte {} (BOUNDARY or PATH record)", p.offset),
+                    message: format!(
+                        "the polygon on layer {layer} crosses itself: its edges {} and {} cross ({:?} → {:?} and {:?} → {:?}, database units)",
+                        i + 1, j + 1, q(i), q(i + 1), q(j), q(j + 1)
+                    ),
+                });
+            }
+        }
         let mut overlay = Overlay::new(ps.iter().map(|p| p.points.len()).sum());
         for p in &ps {
             let c: Vec<IntPoint> = p.points.iter().map(|q| IntPoint::new(q[0] as i32, q[1] as i32)).collect();
