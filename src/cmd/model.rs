@@ -1,4 +1,5 @@
-//! `mesometry model`: build a built-in CAD model and write it, or sample its surface.
+//! `mesometry model`: build a built-in CAD model, or a part from its mask layout (a
+//! recipe, or one layer of a DXF / GDSII file), and write it, or sample its surface.
 use crate::error::CliError;
 use crate::output::{print_json, Context};
 use super::part::{build, Part};
@@ -16,11 +17,28 @@ use std::time::Instant;
     mesometry model --part liga-gear --param 'flank=\"spline\"' --out gear-spline.json\n  \
     mesometry model --part liga-gear --out gear.step\n  \
     mesometry model --part liga-gear --out gear.stl\n  \
-    mesometry model --part ball --sample 5 --out ball.ply")]
+    mesometry model --part ball --sample 5 --out ball.ply\n  \
+    mesometry model --recipe part.toml --out part.json\n  \
+    mesometry model --mask part.gds --layer 1/0 --thickness 150 --out part.json")]
 pub struct ModelArgs {
-    /// Which part to build.
-    #[arg(long, value_enum)]
-    pub part: Part,
+    /// Which built-in part to build (or give --recipe, or --mask).
+    #[arg(long, value_enum, required_unless_present_any = ["recipe", "mask"], conflicts_with_all = ["recipe", "mask"])]
+    pub part: Option<Part>,
+    /// A part recipe (TOML, see docs/masks.md): mask file, layers, z ranges, drafts.
+    #[arg(long, conflicts_with = "mask")]
+    pub recipe: Option<PathBuf>,
+    /// A mask layout (.dxf, .gds) of which one layer is extruded (with --layer, --thickness).
+    #[arg(long, requires_all = ["layer", "thickness"])]
+    pub mask: Option<PathBuf>,
+    /// With --mask: the layer (DXF layer name, GDSII layer/datatype such as 1/0).
+    #[arg(long, requires = "mask")]
+    pub layer: Option<String>,
+    /// With --mask: the thickness (µm); the part stands on z = 0.
+    #[arg(long, requires = "mask")]
+    pub thickness: Option<f64>,
+    /// With --mask: the sidewall draft (degrees, positive widening upwards), default 0.
+    #[arg(long, requires = "mask")]
+    pub draft: Option<f64>,
     /// Output file: model JSON (`.json`), STEP (`.step`: exact surfaces, mm), a mesh (`.stl`,
     /// `.obj` in mm; `.gltf`, `.glb` in m; one group per feature), or with `--sample` a
     /// point cloud (`.xyz`, `.ply`, `.pcd`, `.e57`).
@@ -57,11 +75,39 @@ pub fn run(args: &ModelArgs, ctx: &Context) -> Result<(), CliError> {
             args.out.display()
         )));
     }
-    let spinner = ctx.spinner(&format!("building {}", args.part.name()));
-    let model = build(args.part, &args.params)?.model;
+    let name = match (&args.part, &args.recipe, &args.mask) {
+        (Some(p), _, _) => p.name().to_string(),
+        (_, Some(r), _) => r.display().to_string(),
+        (_, _, Some(m)) => m.display().to_string(),
+        _ => return Err(CliError::Usage("give --part, --recipe or --mask".into())),
+    };
+    if args.part.is_none() && !args.params.is_empty() {
+        return Err(CliError::Usage("--param applies to built-in parts, not to a recipe or mask".into()));
+    }
+    let spinner = ctx.spinner(&format!("building {name}"));
+    let mut mask_report = None;
+    let model = match (args.part, &args.recipe, &args.mask) {
+        (Some(part), _, _) => build(part, &args.params)?.model,
+        (_, Some(recipe), _) => {
+            let built = mesometry_mask::recipe::build_recipe_file(recipe).map_err(|e| CliError::Usage(e.to_string()))?;
+            mask_report = Some(built.report);
+            built.model
+        }
+        (_, _, Some(mask)) => {
+            let built = super::part::build_mask_layer(
+                mask,
+                args.layer.as_deref().unwrap_or_default(),
+                args.thickness.unwrap_or_default(),
+                args.draft.unwrap_or(0.0),
+            )?;
+            mask_report = Some(built.report);
+            built.model
+        }
+        _ => unreachable!("checked above"),
+    };
     spinner.finish_and_clear();
     let mut summary = serde_json::json!({
-        "part": args.part.name(),
+        "part": name,
         "out": args.out.display().to_string(),
         "faces": model.faces.len(),
         "surface_kinds": model.face_kind_counts(),
@@ -71,6 +117,16 @@ pub fn run(args: &ModelArgs, ctx: &Context) -> Result<(), CliError> {
         "area_um2": model.mesh.area(),
         "chordal_tolerance_um": model.chordal_tolerance,
     });
+    if let Some(r) = &mask_report {
+        summary["mask"] = serde_json::json!({
+            "unit_um": r.unit_um,
+            "unit_source": r.unit_source,
+            "elements": r.elements,
+            "placements": r.placements,
+            "polygons_before_union": r.polygons_before_union,
+            "arcs_recovered": r.arcs_recovered,
+        });
+    }
     match args.sample {
         Some(spacing) => {
             let spinner = ctx.spinner("sampling the surface");
@@ -97,12 +153,13 @@ pub fn run(args: &ModelArgs, ctx: &Context) -> Result<(), CliError> {
         print_json(&summary);
     } else {
         eprintln!(
-            "{}: {} faces ({}), {} features{} → {}",
-            args.part.name(),
+            "{}: {} faces ({}), {} features{}{} → {}",
+            name,
             model.faces.len(),
             model.face_kind_counts().iter().map(|(k, n)| format!("{n} {k}")).collect::<Vec<_>>().join(", "),
             model.features.len(),
             summary.get("points").map(|p| format!(", {p} points")).unwrap_or_default(),
+            mask_report.as_ref().filter(|r| r.arcs_recovered > 0).map(|r| format!(", {} arcs recovered", r.arcs_recovered)).unwrap_or_default(),
             args.out.display()
         );
     }

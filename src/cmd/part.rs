@@ -122,7 +122,37 @@ fn mesh_fit_tolerance(mesh: &mesometry_core::TriMesh) -> f64 {
 }
 
 /// The model formats [`load_model_file`] reads, by extension.
-pub const MODEL_EXTENSIONS: &str = ".json, .step/.stp, .stl, .obj, .gltf/.glb";
+pub const MODEL_EXTENSIONS: &str = ".json, .step/.stp, .stl, .obj, .gltf/.glb, a part recipe .toml";
+
+/// One layer of a mask layout extruded from z = 0 to `thickness` µm: the
+/// `mesometry model --mask FILE --layer L --thickness T [--draft D]` shorthand for a
+/// one-layer recipe.
+pub fn build_mask_layer(
+    mask: &Path,
+    layer: &str,
+    thickness: f64,
+    draft_deg: f64,
+) -> Result<mesometry_mask::recipe::RecipeResult, CliError> {
+    let recipe = mesometry_mask::recipe::Recipe {
+        mask: mask.to_path_buf(),
+        name: None,
+        unit_um: None,
+        cell: None,
+        chain_tolerance_um: None,
+        arc_recovery: None,
+        chordal_tolerance_um: None,
+        layers: vec![mesometry_mask::recipe::RecipeLayer {
+            layer: layer.to_string(),
+            also: Vec::new(),
+            name: None,
+            bottom: 0.0,
+            top: thickness,
+            draft_deg,
+            features: Default::default(),
+        }],
+    };
+    mesometry_mask::recipe::build_recipe(&recipe, Path::new("")).map_err(|e| CliError::Usage(e.to_string()))
+}
 
 /// Reads a model file by its extension. Mesh files (`unit_scale` µm per file unit, else
 /// the format's default) are made exact where they can be: triangles merged into planar,
@@ -134,6 +164,8 @@ pub fn load_model_file(path: &Path, unit_scale: Option<f64>) -> Result<Model, Cl
     match ext.as_str() {
         "json" => Ok(mesometry_formats::read_model_json(path)?),
         "step" | "stp" => Ok(mesometry_cad::step::read_step(path)?.0),
+        // A part recipe: the mask layout it names, extruded (docs/masks.md).
+        "toml" => Ok(mesometry_mask::recipe::build_recipe_file(path).map_err(|e| CliError::Usage(e.to_string()))?.model),
         "stl" | "obj" | "gltf" | "glb" => {
             let lm = mesometry_formats::mesh::read_mesh(path, &mesometry_formats::mesh::MeshReadOptions { unit_scale })?;
             let sidecar = path.with_extension(format!("{ext}.features.json"));
